@@ -1,0 +1,1 @@
+"""Benchmarks: a registry of named measurements and the report they regenerate."""
