@@ -62,7 +62,9 @@ class Frame:
     def __post_init__(self) -> None:
         img = self.image
         if not isinstance(img, np.ndarray) or img.ndim != 3 or img.shape[2] != 3:
-            raise ValueError(f"Frame.image must be an (H, W, 3) array, got {getattr(img, 'shape', type(img))}")
+            raise ValueError(
+                f"Frame.image must be an (H, W, 3) array, got {getattr(img, 'shape', type(img))}"
+            )
         if img.dtype != np.uint8:
             raise ValueError(f"Frame.image must be uint8, got {img.dtype}")
         if self.time_base is not None and not isinstance(self.time_base, Fraction):

@@ -1,0 +1,1 @@
+"""The subcommands of ``espace-live``, one module each, each with ``main(args) -> int``."""

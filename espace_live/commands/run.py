@@ -1,0 +1,59 @@
+"""``espace-live run``: a source through the restyler (or ``--passthrough``) into a sink."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from espace_live import pipeline
+from espace_live.commands.progress import Progress
+from espace_live.errors import EspaceError, UsageError
+from espace_live.media.sink import open_sink, sink_kind
+from espace_live.media.source import open_source, source_kind
+
+
+def _notice(message: str) -> None:
+    print(f"espace-live: {message}", file=sys.stderr, flush=True)
+
+
+def main(args: argparse.Namespace) -> int:
+    if not 0.0 <= args.strength <= 4.0:
+        raise UsageError(f"--strength must be in 0..4, got {args.strength}")
+    in_kind = source_kind(args.input)
+    sink_kind(args.output)  # a bad sink is a usage error before the source is touched
+    if args.input == "-" and (sys.stdin is None or sys.stdin.isatty()):
+        raise UsageError("no input: give a file, or pipe video into stdin (see espace-live --help)")
+    if args.output == "-" and (sys.stdout is None or sys.stdout.isatty()):
+        raise UsageError("refusing to write video to a terminal: give -o FILE, or pipe stdout")
+    if not args.passthrough:
+        raise EspaceError(
+            "restyling needs a trained model, and this build ships none yet (models/default "
+            "arrives with the trainer); use --passthrough"
+        )
+    live = in_kind in ("camera", "network")
+    drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
+    with open_source(args.input, fps=args.fps) as src:
+        sink = open_sink(
+            args.output,
+            format=args.format,
+            codec=args.codec,
+            crf=args.crf,
+            preset=args.preset,
+            audio_stream=src.audio_stream,
+            fps=src.video.fps or args.fps,
+            notice=_notice,
+        )
+        progress = Progress(total=src.video.frames, live=live)
+        try:
+            stats = pipeline.run(src, sink, drop=drop, on_progress=progress)
+        finally:
+            progress.finish()
+    if stats.dropped:
+        _notice(
+            f"dropped {stats.dropped} of {stats.frames_in + stats.dropped} frames "
+            "(the filter fell behind the live source)"
+        )
+    if stats.interrupted:
+        _notice(f"interrupted: {stats.frames_out} frames written and the output finalised")
+        return 130
+    return 0
