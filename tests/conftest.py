@@ -99,3 +99,45 @@ def run_cli(
         timeout=timeout,
         check=False,
     )
+
+
+TRAIN_STYLES = ("neutral", "happy", "angry")
+
+
+@pytest.fixture(scope="session")
+def synthetic_takes(tmp_path_factory: pytest.TempPathFactory) -> list[Any]:
+    """Three synthetic-actor takes of the short ``piper`` passage, one per style."""
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+    from espace_live.train import Take
+
+    d = tmp_path_factory.mktemp("takes")
+    takes = []
+    for i, style in enumerate(TRAIN_STYLES):
+        path = d / f"{style}.mp4"
+        render_clip(path, style=style, passage="piper", seed=11 + i)
+        takes.append(Take(style, path))
+    return takes
+
+
+@pytest.fixture(scope="session")
+def trained_model(synthetic_takes: list[Any],
+                  tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """A model folder trained on :func:`synthetic_takes` (content dimension 8)."""
+    from espace_live.train import TrainOptions, train
+
+    out = tmp_path_factory.mktemp("model") / "m"
+    result = train(synthetic_takes, out, options=TrainOptions(content_dim=8))
+    return out, result
+
+
+@pytest.fixture(scope="session")
+def test_clip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A happy clip of an unseen passage, with its neutral --as truth beside it."""
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+
+    path = tmp_path_factory.mktemp("clip") / "happy.mp4"
+    render_clip(path, style="happy", text="Bob bought a big blue map.", seed=5,
+                as_styles=["neutral"])
+    return path

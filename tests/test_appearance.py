@@ -61,7 +61,10 @@ def synthetic() -> dict:
     shapes[list(MISSING)] = np.nan
     ref_shape, ref_size = A.reference_frame(shapes)
     p = build_sampler(ref_shape, mesh.triangles(), size=ref_size).n_pixels
-    tmodes = np.stack([np.linalg.qr(rng.normal(size=(p, 3)))[0] for _ in range(3)])
+    # Zero-mean modes keep every face at one level, so gain normalisation leaves them exact.
+    tmodes = np.stack(
+        [np.linalg.qr(r - r.mean(axis=0))[0] for r in rng.normal(size=(3, p, 3))]
+    )
     tcoef = rng.normal(size=(F, 3, 3)) * TEX_SD * np.sqrt(p) / 10
     base = rng.uniform(60, 200, size=(p, 3))
     tex = (base[None] + np.einsum("cpk,fck->fpc", tmodes, tcoef)).astype(np.float32)
@@ -109,8 +112,10 @@ def test_shape_modes_span_the_true_modes(synthetic: dict) -> None:
         [(synthetic["modes"][:, k].reshape(-1, 2) @ rot.T).ravel() for k in range(4)], 1
     )
     true /= np.linalg.norm(true, axis=0)
-    ps = model.Ps.astype(np.float64)
-    leftover = np.linalg.norm(true - ps @ (ps.T @ true), axis=0)
+    # The pose comes from the points expressions barely move, so a mode may carry a little of a
+    # similarity with it: the true modes lie in the span of Ps and the four similarities.
+    span, _ = np.linalg.qr(np.hstack([model.Ps.astype(np.float64), A._similarity_basis(model.x0)]))
+    leftover = np.linalg.norm(true - span @ (span.T @ true), axis=0)
     assert leftover.max() < 0.02
     scale2 = np.linalg.det(rot)
     assert np.sqrt(model.shape_var / scale2) == pytest.approx(SHAPE_SD, rel=0.35)
@@ -122,8 +127,11 @@ def test_bases_are_orthonormal_and_free_of_similarities(synthetic: dict) -> None
     assert np.abs(model.Ps.T @ model.Ps - np.eye(model.Ks)).max() < 1e-5
     for c in range(3):
         assert np.abs(model.Pg[c].T @ model.Pg[c] - np.eye(model.Kg)).max() < 1e-5
+    # Normalised shapes have no similarity left in the pose fit's own (weighted) sense: the
+    # modes are orthogonal to the similarity directions under the pose weights.
     sim = A._similarity_basis(model.x0)
-    assert np.abs(sim.T @ model.Ps).max() < 1e-5
+    w = np.repeat(mesh.pose_weights(), 2)
+    assert np.abs(sim.T @ (w[:, None] * model.Ps)).max() < 2e-3
     np.testing.assert_array_equal(model.x0, model.ref_shape.ravel())
 
 
@@ -161,16 +169,20 @@ def test_encode_reproduces_the_training_codes(synthetic: dict) -> None:
 def test_encode_of_decode_recovers_y(synthetic: dict) -> None:
     model = synthetic["fit"].model
     rng = np.random.default_rng(5)
-    for _ in range(3):
+    codes = synthetic["fit"].codes[synthetic["valid"]]
+    for i in range(3):
+        # Shape: any code; texture: a face's own (at the model's level, as real faces are).
         y = (rng.normal(size=model.K) * 0.5).astype(np.float32)
+        y[model.Ks :] = codes[i, model.Ks :]
         shape_ref, tex = A.decode(model, y)
         pose = _random_similarity(rng)
         pts = apply_similarity(pose, shape_ref)
         y2 = A.encode(model, pts, tex)
         # Texture exactly; shape to second order (a least-squares similarity of x0 + δ onto x0
-        # shrinks it by ‖δ‖² / ‖x0 − mean‖², here ~1e-4).
+        # shrinks it by about ‖δ‖² / ‖x0 − mean‖² over the pose points, here ~1e-3).
         np.testing.assert_allclose(y2[model.Ks :], y[model.Ks :], atol=1e-5)
-        np.testing.assert_allclose(y2[: model.Ks], y[: model.Ks], atol=1e-3)
+        shape_scale = float(np.abs(y[: model.Ks]).max())
+        np.testing.assert_allclose(y2[: model.Ks], y[: model.Ks], atol=1e-2 * shape_scale)
 
 
 def test_normalise_removes_the_pose(synthetic: dict) -> None:
@@ -208,7 +220,7 @@ def test_texture_residual_matches_the_fit_and_flags_strangers(synthetic: dict) -
     model = fit.model
     noisy = synthetic["tex"][0] + np.random.default_rng(4).normal(scale=2.0, size=(1, 3))
     noisy = noisy + np.random.default_rng(5).normal(scale=3.0, size=noisy.shape)
-    d = noisy.astype(np.float64) - model.g0
+    d = noisy.astype(np.float64) * A.texture_gain(model, noisy) - model.g0
     for c in range(3):
         pg = model.Pg[c].astype(np.float64)
         d[:, c] -= pg @ (pg.T @ d[:, c])
@@ -261,3 +273,12 @@ def test_image_sources_sample_like_arrays() -> None:
     assert np.sqrt(np.mean((from_array.g0 - photo_tex) ** 2)) < 12
     with pytest.raises(InputError, match="images"):
         A.fit_appearance(pts, iter(frames[:6]), shape_modes=3, texture_modes=3)
+
+
+def test_codes_ignore_exposure(synthetic: dict) -> None:
+    model = synthetic["fit"].model
+    pts, tex = synthetic["shapes"][0], synthetic["tex"][0]
+    y = A.encode(model, pts, tex)
+    brighter = A.encode(model, pts, tex * 1.15)
+    np.testing.assert_allclose(brighter, y, atol=1e-4 * float(np.abs(y).max()))
+    assert A.texture_gain(model, tex * 2) == pytest.approx(A.texture_gain(model, tex) / 2)

@@ -206,9 +206,3 @@ def test_parser_knows_every_subcommand() -> None:
         with pytest.raises(SystemExit) as exc:
             parser.parse_args([cmd, "--help"])
         assert exc.value.code == 0
-
-
-def test_demo_runs(tmp_path: Path, cli_env: dict[str, str]) -> None:
-    out = run_cli(["demo", "-o", str(tmp_path / "d")], env=cli_env)
-    assert out.returncode == 0, out.stderr.decode()
-    assert (tmp_path / "d" / "passthrough.mp4").exists()

@@ -7,7 +7,7 @@ import sys
 
 from espace_live import pipeline
 from espace_live.commands.progress import Progress
-from espace_live.errors import EspaceError, UsageError
+from espace_live.errors import UsageError
 from espace_live.media.sink import open_sink, sink_kind
 from espace_live.media.source import open_source, source_kind
 
@@ -25,11 +25,13 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("no input: give a file, or pipe video into stdin (see espace-live --help)")
     if args.output == "-" and (sys.stdout is None or sys.stdout.isatty()):
         raise UsageError("refusing to write video to a terminal: give -o FILE, or pipe stdout")
+    stage = None
     if not args.passthrough:
-        raise EspaceError(
-            "restyling needs a trained model, and this build ships none yet (models/default "
-            "arrives with the trainer); use --passthrough"
-        )
+        from espace_live.restyle import Restyler
+
+        stage = Restyler(args.model, style=args.style, source_style=args.source_style,
+                         strength=args.strength, lookahead=args.lookahead,
+                         absolute=args.absolute, warn=_notice)
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
     with open_source(args.input, fps=args.fps) as src:
@@ -45,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
         )
         progress = Progress(total=src.video.frames, live=live)
         try:
-            stats = pipeline.run(src, sink, drop=drop, on_progress=progress)
+            stats = pipeline.run(src, sink, stage=stage, drop=drop, on_progress=progress)
         finally:
             progress.finish()
     if stats.dropped:

@@ -79,6 +79,21 @@ def _positions() -> dict[str, np.ndarray]:
 #: Region name -> (k,) int64 positions in :data:`SUBSET` (rows of a subset shape).
 REGION_POSITIONS: dict[str, np.ndarray] = _positions()
 
+#: Points that expressions barely move (nose ridge and tip, upper forehead), by index into the
+#: 468: the pose of a face is the similarity that fits these, so that a raised brow or an open
+#: jaw is a change of shape and not a shift of the whole face.
+RIGID_468: tuple[int, ...] = (10, 338, 109, 297, 67, 168, 6, 197, 195, 5, 4, 1)
+#: Weight of every other point in the pose fit (small, not zero: it keeps the fit well posed).
+NONRIGID_WEIGHT = 0.05
+
+
+def pose_weights() -> np.ndarray:
+    """(n,) float64 weights of the subset's points in the pose (similarity) fit."""
+    w = np.full(len(SUBSET), NONRIGID_WEIGHT)
+    w[np.isin(SUBSET, RIGID_468)] = 1.0
+    return w
+
+
 _DATA = Path(__file__).with_name("mesh_triangles.npz")
 
 

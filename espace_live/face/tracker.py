@@ -367,6 +367,12 @@ def build_tracker_model(
     template = (g0.astype(np.float64) @ gw).astype(np.float64)
 
     sim, sim_coef = _similarity_basis(x0)
+    # The fit needs shape modes apart from the similarities. An appearance model whose pose comes
+    # from a subset of points (the trainer's rigid points) has modes that carry a little
+    # similarity; removing it changes no reachable shape, since the similarities are fitted too.
+    ps = ps - sim @ (sim.T @ ps)
+    q, r = np.linalg.qr(ps)
+    ps = np.ascontiguousarray(q * np.where(np.diag(r) < 0, -1.0, 1.0))
     basis = np.ascontiguousarray(np.hstack([sim, ps]))
     kp = basis.shape[1]
     # Warp Jacobian at each pixel: barycentric mix of its triangle's corner displacements.

@@ -47,6 +47,7 @@ __all__ = [
     "normalise",
     "reference_frame",
     "similarities_to",
+    "texture_gain",
     "texture_residual",
 ]
 
@@ -188,15 +189,19 @@ def _valid(shapes: np.ndarray) -> np.ndarray:
     return np.all(np.isfinite(shapes), axis=(1, 2))
 
 
-def similarities_to(points: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Least-squares similarities (no reflection) of many point sets onto one, vectorised.
+def similarities_to(
+    points: np.ndarray, ref: np.ndarray, *, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """Weighted least-squares similarities (no reflection) of many point sets onto one.
 
-    The same estimate as :func:`espace_live.face.geometry.umeyama` per set.
+    Unweighted, the same estimate as :func:`espace_live.face.geometry.umeyama` per set.
 
     Parameters
     ----------
     points : (F, n, 2) ndarray of x, y
     ref : (n, 2) ndarray of x, y
+    weights : (n,) ndarray, optional
+        Per-point weights (default equal).
 
     Returns
     -------
@@ -205,13 +210,16 @@ def similarities_to(points: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """
     p = np.asarray(points, dtype=np.float64)
     q = np.asarray(ref, dtype=np.float64)
-    mp = p.mean(axis=1, keepdims=True)
-    mq = q.mean(axis=0)
+    w = np.ones(q.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    mp = np.einsum("n,fnd->fd", w, p)[:, None, :]
+    mq = w @ q
     pc, qc = p - mp, q - mq
-    # Complex form: q ≈ z·p with z = s·e^{iθ} ∝ Σ conj(p)·q.
-    a = np.einsum("fn,n->f", pc[..., 0], qc[:, 0]) + np.einsum("fn,n->f", pc[..., 1], qc[:, 1])
-    b = np.einsum("fn,n->f", pc[..., 0], qc[:, 1]) - np.einsum("fn,n->f", pc[..., 1], qc[:, 0])
-    var = np.sum(pc * pc, axis=(1, 2))
+    # Complex form: q ≈ z·p with z = s·e^{iθ} ∝ Σ w·conj(p)·q.
+    wq = qc * w[:, None]
+    a = np.einsum("fn,n->f", pc[..., 0], wq[:, 0]) + np.einsum("fn,n->f", pc[..., 1], wq[:, 1])
+    b = np.einsum("fn,n->f", pc[..., 0], wq[:, 1]) - np.einsum("fn,n->f", pc[..., 1], wq[:, 0])
+    var = np.einsum("n,fnd->f", w, pc * pc)
     if np.any(var <= 1e-24):
         raise InputError("a shape has all its points coincident: its similarity is undefined")
     sa, sb = a / var, b / var  # s·cos θ, s·sin θ
@@ -220,6 +228,11 @@ def similarities_to(points: np.ndarray, ref: np.ndarray) -> np.ndarray:
     m[:, 1, 0], m[:, 1, 1] = sb, sa
     m[:, :, 2] = mq - np.einsum("fij,fj->fi", m[:, :, :2], mp[:, 0])
     return m
+
+
+def _pose_weights(n: int) -> np.ndarray:
+    """The pose-fit weights of the mesh subset (equal weights for other point sets)."""
+    return mesh.pose_weights() if n == len(mesh.SUBSET) else np.ones(n)
 
 
 def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -459,20 +472,23 @@ def fit_appearance_codes(
     if kg > sampler.n_pixels:
         raise UsageError(f"at most {sampler.n_pixels} texture modes exist, got {kg}")
 
-    # Shapes: similarity-normalise onto the reference, remove what is left of the similarity.
+    # Shapes: normalise onto the reference by the similarity of the points expressions barely
+    # move (mesh.pose_weights), so a raised brow stays a brow shape and does not leak into
+    # the pose; what the similarity of all points would absorb is kept in the shape modes.
     xv = x[valid]
-    sims = similarities_to(xv, ref)
+    sims = similarities_to(xv, ref, weights=_pose_weights(n))
     x0 = ref.astype(np.float64).ravel()
     resid = _apply(sims, xv).reshape(fv, 2 * n) - x0
-    # PCA in the complement of the similarity directions, so Ps is exactly orthogonal to them
-    # even where the data leave modes undetermined.
-    comp = _similarity_complement(x0)
-    modes_c, shape_var, shape_total = _pca(resid @ comp, ks)
-    ps = comp @ modes_c
+    ps, shape_var, shape_total = _pca(resid, ks)
     bs = resid @ ps
 
-    # Textures: per-channel PCA around the mean texture.
+    # Textures: gain-normalised (each face scaled to the training set's mean level, so exposure
+    # and brightness drift are not mistaken for expression), then per-channel PCA.
     g = _sample_all(sampler, textures, x, valid)
+    levels = g.reshape(fv, -1).mean(axis=1, dtype=np.float64)
+    if np.any(levels <= 0):
+        raise InputError("a training face is completely black: its texture cannot be normalised")
+    g *= (levels.mean() / levels).astype(np.float32)[:, None, None]
     p = sampler.n_pixels
     g0 = g.mean(axis=0, dtype=np.float64)
     pg = np.empty((3, p, kg))
@@ -578,7 +594,7 @@ def normalise(model: AppearanceModel, pts: np.ndarray) -> tuple[np.ndarray, np.n
     """
     p = _points(model, pts)
     batch = p[None] if p.ndim == 2 else p
-    sims = similarities_to(batch, model.ref_shape)
+    sims = similarities_to(batch, model.ref_shape, weights=_pose_weights(model.n_points))
     x = _apply(sims, batch).reshape(len(batch), -1).astype(np.float32)
     det = sims[:, 0, 0] ** 2 + sims[:, 1, 0] ** 2
     pose = np.empty_like(sims)
@@ -592,11 +608,37 @@ def normalise(model: AppearanceModel, pts: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def _texture(model: AppearanceModel, texture: np.ndarray, batch: bool) -> np.ndarray:
+    """The texture(s) checked and gain-normalised (see :func:`texture_gain`)."""
     t = np.asarray(texture, dtype=np.float32)
     want = (model.n_pixels, 3)
     if t.shape[-2:] != want or t.ndim != (3 if batch else 2):
         raise InputError(f"texture must be {want} RGB 0..255 per face, got {t.shape}")
-    return t
+    gain = np.asarray(texture_gain(model, t), dtype=np.float32)
+    return t * (gain[..., None, None] if batch else gain)
+
+
+def texture_gain(model: AppearanceModel, texture: np.ndarray) -> np.ndarray | float:
+    """The gain that brings a face's texture to the model's mean level.
+
+    Textures are compared after scaling each face so that its mean (over pixels and channels)
+    equals the mean texture's: exposure changes and brightness drift are not expression. A
+    texture change Δg of the model is in these units; divide it by the face's gain before
+    adding it to the face.
+
+    Parameters
+    ----------
+    model : AppearanceModel
+    texture : (P, 3) or (F, P, 3) ndarray
+
+    Returns
+    -------
+    float or (F,) ndarray
+    """
+    t = np.asarray(texture, dtype=np.float32)
+    level = t.reshape(*t.shape[:-2], -1).mean(axis=-1, dtype=np.float64)
+    target = float(model.g0.mean(dtype=np.float64))
+    gain = target / np.maximum(level, 1e-3)
+    return float(gain) if t.ndim == 2 else gain
 
 
 def encode_normalised(model: AppearanceModel, x: np.ndarray, texture: np.ndarray) -> np.ndarray:
@@ -657,7 +699,8 @@ def delta_to_shape_texture(model: AppearanceModel, dy: np.ndarray) -> tuple[np.n
     dx_ref : (n, 2) or (F, n, 2) float32 ndarray
         Point displacements in the reference frame (map to the image by the pose's linear part).
     dg : (P, 3) or (F, P, 3) float32 ndarray
-        Texture change, to be added to the face's own texture.
+        Texture change in gain-normalised units: divide by the face's :func:`texture_gain`,
+        then add it to the face's own texture.
     """
     bs, bg, batch = _split(model, dy)
     dx = (bs @ model.Ps.T).reshape(-1, model.n_points, 2)

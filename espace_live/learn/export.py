@@ -118,7 +118,8 @@ def build_encode_graph(
 
     Inputs ``shape`` (n, 2) (reference-frame x, y, i.e. already similarity-normalised) and
     ``texture`` (P, 3) (RGB 0..255, sampled at the image points); output ``y`` (K,):
-    ``[ws·Psᵀ(x − x0); wg·Pg[c]ᵀ(g[:, c] − g0[:, c]) for c in RGB]``.
+    ``[ws·Psᵀ(x − x0); wg·Pg[c]ᵀ(γ·g[:, c] − g0[:, c]) for c in RGB]`` with the gain
+    ``γ = mean(g0) / mean(g)`` (:func:`~espace_live.learn.appearance.texture_gain`).
     """
     n, p, ks, kg = model.n_points, model.n_pixels, model.Ks, model.Kg
     g = _Graph("espace_live_encode")
@@ -131,7 +132,11 @@ def build_encode_graph(
     flat = g.op("Reshape", ["shape", g.shape("shape_flat", (2 * n,))])
     bs = g.op("MatMul", [g.op("Sub", [flat, x0]), ps])
     ys = g.op("Mul", [bs, ws])
-    dt = g.op("Transpose", [g.op("Sub", ["texture", g0])], perm=[1, 0])
+    # Gain normalisation (appearance.texture_gain): the face scaled to the mean texture's level.
+    level = g.op("ReduceMean", ["texture"], keepdims=0)
+    target = g.const("g0_level", np.array(float(model.g0.mean(dtype=np.float64)), np.float32))
+    tex = g.op("Mul", ["texture", g.op("Div", [target, level])])
+    dt = g.op("Transpose", [g.op("Sub", [tex, g0])], perm=[1, 0])
     dt3 = g.op("Reshape", [dt, g.shape("tex_rows", (3, 1, p))])
     bg = g.op("Reshape", [g.op("MatMul", [dt3, pg]), g.shape("bg_flat", (3 * kg,))])
     yg = g.op("Mul", [bg, wg])

@@ -1,0 +1,93 @@
+"""Small PNG line and scatter plots drawn with OpenCV, for training reports.
+
+No plotting library is a dependency of the trainer: these draw axes, ticks, lines, points and a
+legend straight into an image and return PNG bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127))
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def _nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
+    if not np.isfinite(lo) or not np.isfinite(hi) or hi <= lo:
+        hi = lo + 1.0
+    step = 10 ** np.floor(np.log10((hi - lo) / n))
+    for m in (1, 2, 5, 10):
+        if (hi - lo) / (m * step) <= n:
+            step *= m
+            break
+    return np.arange(np.ceil(lo / step) * step, hi + step * 0.5, step)
+
+
+def plot(
+    series: Sequence[tuple[str, np.ndarray, np.ndarray]],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    size: tuple[int, int] = (640, 400),
+    logy: bool = False,
+    points: bool = False,
+) -> bytes:
+    """Draw named ``(label, x, y)`` series as lines (or points) and return PNG bytes."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 70, 20, 50, 50
+    xs = np.concatenate([np.asarray(s[1], float) for s in series]) if series else np.zeros(1)
+    ys = np.concatenate([np.asarray(s[2], float) for s in series]) if series else np.zeros(1)
+    if logy:
+        ys = np.log10(np.clip(ys, 1e-12, None))
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    x_lo, x_hi = (float(xs[ok].min()), float(xs[ok].max())) if ok.any() else (0.0, 1.0)
+    y_lo, y_hi = (float(ys[ok].min()), float(ys[ok].max())) if ok.any() else (0.0, 1.0)
+    if x_hi <= x_lo:
+        x_hi = x_lo + 1
+    if y_hi <= y_lo:
+        y_hi = y_lo + 1
+    pad = 0.05 * (y_hi - y_lo)
+    y_lo, y_hi = y_lo - pad, y_hi + pad
+
+    def to_px(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        px = left + (x - x_lo) / (x_hi - x_lo) * (w - left - right)
+        py = h - bottom - (y - y_lo) / (y_hi - y_lo) * (h - top - bottom)
+        return np.stack([px, py], axis=1)
+
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    for t in _nice_ticks(x_lo, x_hi):
+        if x_lo <= t <= x_hi:
+            px = int(to_px(np.array([t]), np.array([y_lo]))[0, 0])
+            cv2.line(img, (px, h - bottom), (px, h - bottom + 4), (0, 0, 0), 1)
+            cv2.putText(img, f"{t:g}", (px - 12, h - bottom + 18), _FONT, 0.4, (0, 0, 0), 1,
+                        cv2.LINE_AA)
+    for t in _nice_ticks(y_lo, y_hi):
+        if y_lo <= t <= y_hi:
+            py = int(to_px(np.array([x_lo]), np.array([t]))[0, 1])
+            cv2.line(img, (left - 4, py), (left, py), (0, 0, 0), 1)
+            label = f"1e{t:g}" if logy else f"{t:g}"
+            cv2.putText(img, label, (4, py + 4), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (label, x, y) in enumerate(series):
+        colour = COLOURS[i % len(COLOURS)][::-1]
+        yv = np.log10(np.clip(np.asarray(y, float), 1e-12, None)) if logy else np.asarray(y, float)
+        pts = to_px(np.asarray(x, float), yv)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if points:
+            for p in pts:
+                cv2.circle(img, (int(p[0]), int(p[1])), 3, colour, -1, cv2.LINE_AA)
+        elif len(pts) > 1:
+            cv2.polylines(img, [np.round(pts).astype(np.int32)], False, colour, 1, cv2.LINE_AA)
+        cv2.putText(img, label, (left + 10, top + 16 + 16 * i), _FONT, 0.45, colour, 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, 20), _FONT, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 40, h - 12), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (4, top - 10), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    ok_png, data = cv2.imencode(".png", img[:, :, ::-1])
+    if not ok_png:
+        raise RuntimeError("PNG encoding failed")
+    return bytes(data.tobytes())

@@ -1,0 +1,372 @@
+"""The frame-level restyler (DESIGN §1, §3.4): track, restyle over a sliding bundle, synthesise.
+
+Per frame: the generic landmarker (tracking mode) places the face, optionally refined by the
+eigen-tracker; the eigen-tracker's residual at those points says whether this is the model's
+person and whether the track is lost (a hand over the mouth); the frame's y joins a sliding
+bundle of M frames; once the look-ahead has arrived, the bundle goes through the restyle
+graph, which gives the change Δy of the frame being emitted; the input face is warped to the
+restyled shape, the texture change is added, and the result is composited into the frame.
+
+    r = Restyler(model, style="neutral", source_style="auto")
+    for frame in frames:
+        for out in r.push(frame):
+            ...
+    for out in r.flush():
+        ...
+
+Frames come out in order, one per frame pushed, ``lookahead`` frames late. A frame without a
+restylable face comes out as the very same object that went in.
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from espace_live.autostyle import StyleEstimator, parse_mix
+from espace_live.errors import UsageError
+from espace_live.face.landmarker import Face, FaceLandmarker
+from espace_live.face.tracker import EigenTracker, Fit
+from espace_live.face.warp import sample_texture
+from espace_live.learn.appearance import delta_to_shape_texture, encode, normalise, texture_gain
+from espace_live.media.frames import Frame
+from espace_live.model import Model, load_model
+from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
+
+STRANGER_MESSAGE = ("this model was trained on another face: record your own takes "
+                    "(see README, 'Train on your own face')")
+
+#: Frames after an acquisition over which the fit residual decides "this person or not".
+VERIFY_FRAMES = 5
+#: Frames over which the effect fades back in after a re-acquired track.
+FADE_FRAMES = 5
+#: A tracked frame whose residual exceeds this many times the acquisition's (and most of the
+#: person threshold) is a lost track.
+LOST_FACTOR = 2.5
+#: While the face in view is a stranger, the detector looks again every this many frames.
+STRANGER_RECHECK = 30
+
+
+@dataclass
+class RestylerStats:
+    """What a Restyler measured (seconds per frame, in push order) and its current state."""
+
+    track_s: list[float] = field(default_factory=list)
+    restyle_s: list[float] = field(default_factory=list)
+    synthesis_s: list[float] = field(default_factory=list)
+    restarts: int = 0
+    state: str = "search"
+    source_style: str | None = None
+    stranger: bool = False
+    frames: int = 0
+    restyled: int = 0
+
+    def summary(self) -> dict[str, float]:
+        def pct(v: list[float], q: float) -> float:
+            return float(np.percentile(v, q) * 1000) if v else float("nan")
+
+        return {
+            "track_ms_p50": pct(self.track_s, 50), "track_ms_p99": pct(self.track_s, 99),
+            "restyle_ms_p50": pct(self.restyle_s, 50),
+            "synthesis_ms_p50": pct(self.synthesis_s, 50),
+            "synthesis_ms_p99": pct(self.synthesis_s, 99),
+            "restarts": self.restarts, "frames": self.frames, "restyled": self.restyled,
+        }
+
+
+@dataclass
+class _Entry:
+    frame: Frame
+    fit: Fit | None
+    fade: float  # 0..1 opacity of the effect on this frame
+    y: np.ndarray | None = None  # the appearance code, pose by the model's own normalisation
+    gain: float = 1.0  # the face's texture gain (appearance.texture_gain)
+    pose: np.ndarray | None = None  # (2, 3) reference → image, as y's shape part was taken
+
+
+class Restyler:
+    """Restyle a stream of frames of one person.
+
+    Parameters
+    ----------
+    model : Model or str or None
+        A loaded model, a model folder, or ``None`` for the shipped default.
+    style : str
+        Target style or mix (``"neutral"``, ``"happy:0.7,neutral:0.3"``).
+    source_style : str
+        The input's style or mix, or ``"auto"``.
+    strength : float
+        Scale of the change Δy (0 returns every input frame unchanged).
+    lookahead : int, optional
+        Frames of look-ahead, 0 ≤ L ≤ bundle − 1 (default (bundle − 1) // 2, the paper's centred
+        bundle; 0 is causal).
+    absolute : bool
+        Output the model's reconstruction of the target (the paper's eq. 13) instead of the
+        input plus the change.
+    tracking : {"landmarks", "eigen"}
+        Where the face's points come from each frame: the generic landmarker in tracking mode,
+        or that refined by the eigen-tracker (the person-specific fit). Either way the
+        eigen-tracker's residual at the points decides "this person or not" and a lost track.
+    warn : callable, optional
+        Receives one-line warnings (default: stderr).
+
+    Not thread-safe: one Restyler per stream.
+    """
+
+    def __init__(
+        self,
+        model: Model | str | None = None,
+        *,
+        style: str = "neutral",
+        source_style: str = "auto",
+        strength: float = 1.0,
+        lookahead: int | None = None,
+        absolute: bool = False,
+        tracking: str = "landmarks",
+        warn: Callable[[str], None] | None = None,
+    ) -> None:
+        self.model = model if isinstance(model, Model) else load_model(model)
+        m = self.model
+        self.styles = tuple(m.styles)
+        self.bundle = int(m.bundle)
+        if lookahead is None:
+            lookahead = (self.bundle - 1) // 2
+        if not 0 <= lookahead <= self.bundle - 1:
+            raise UsageError(f"--lookahead must be in 0..{self.bundle - 1}, got {lookahead}")
+        if not np.isfinite(strength) or strength < 0:
+            raise UsageError(f"strength must be a non-negative number, got {strength}")
+        self.lookahead = int(lookahead)
+        self.strength = float(strength)
+        self.absolute = bool(absolute)
+        if tracking not in ("landmarks", "eigen"):
+            raise UsageError(f"tracking must be 'landmarks' or 'eigen', got {tracking!r}")
+        self.tracking = tracking
+        self._face_box = np.zeros(4, np.float32)
+        self._verified_at_acquire = True
+        self.target = parse_mix(style, self.styles)
+        self.auto = source_style == "auto"
+        self.source = None if self.auto else parse_mix(source_style, self.styles)
+        self._warn = warn or (lambda msg: print(f"espace-live: {msg}", file=sys.stderr))
+        self.stats = RestylerStats()
+        self._identity = self.strength == 0 or (
+            self.source is not None and np.allclose(self.source, self.target) and not absolute
+        )
+        auto = m.manifest["auto_style"]
+        self._estimator = StyleEstimator(len(self.styles), window=int(auto["window"]),
+                                         margin=float(auto["margin"]))
+        self._entries: collections.deque[_Entry] = collections.deque()
+        self._history: collections.deque[_Entry] = collections.deque(maxlen=self.bundle)
+        self._landmarker: FaceLandmarker | None = None
+        self._tracker: EigenTracker | None = None
+        self._synth: Synthesizer | None = None
+        self._synthesis_mesh: SynthesisMesh | None = None
+        self._state = "search"
+        self._verify: list[float] = []
+        self._acquired_residual = 0.0
+        self._since_acquire = 0
+        self._warned = False
+        self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
+        self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
+
+    # -- the public API ------------------------------------------------------------------------
+
+    def push(self, frame: Frame) -> list[Frame]:
+        """Add a frame; returns the frames now ready (empty while the look-ahead fills)."""
+        self.stats.frames += 1
+        if self._identity:
+            return [frame]
+        t0 = time.perf_counter()
+        fit = self._track(frame.image)
+        self.stats.track_s.append(time.perf_counter() - t0)
+        # Nothing changes while a new face is being checked; then the effect fades in.
+        shown = self._since_acquire - (VERIFY_FRAMES if self._verified_at_acquire else 0)
+        fade = min(1.0, max(shown, 0) / FADE_FRAMES) if fit is not None else 0.0
+        entry = _Entry(frame, fit, fade)
+        if fit is not None and fade > 0:
+            # y by the appearance model's own normalisation (pose from the rigid points, gain-
+            # normalised texture): the codes the bilinear model was trained on.
+            app = self.model.appearance
+            tex = sample_texture(app.sampler, frame.image, fit.points, out=self._tex)
+            entry.y = encode(app, fit.points, tex)
+            entry.gain = float(texture_gain(app, tex))
+            entry.pose = normalise(app, fit.points)[1]
+        self._entries.append(entry)
+        out = []
+        while len(self._entries) > self.lookahead:
+            out.append(self._emit())
+        return out
+
+    def flush(self) -> list[Frame]:
+        """The frames still held for look-ahead (call once, at the end of the stream)."""
+        out = []
+        while self._entries:
+            out.append(self._emit())
+        return out
+
+    # -- tracking ------------------------------------------------------------------------------
+
+    def _ensure_tracking(self) -> None:
+        if self._tracker is None:
+            self._landmarker = FaceLandmarker(tracking=True, max_faces=4)
+            self._tracker = EigenTracker(self.model.tracker_model)
+
+    def _track(self, image: np.ndarray) -> Fit | None:
+        """The face to restyle in this frame, or None (no face, a stranger, a lost track)."""
+        self._ensure_tracking()
+        assert self._tracker is not None and self._landmarker is not None
+        if self._state == "stranger":
+            self._since_acquire += 1
+            if self._since_acquire < STRANGER_RECHECK:
+                return None
+            self._state = "search"  # another face may have come into view
+            self._landmarker.reset()
+        faces = self._landmarker.process(image)
+        if not faces:
+            self._lose()
+            return None
+        fit = self._acquire(image, faces) if self._state == "search" else self._follow(image, faces)
+        if fit is None:
+            return None
+        if self.tracking == "eigen":
+            fit = self._refine(image, fit)
+        self._since_acquire += 1
+        return fit
+
+    def _measure(self, image: np.ndarray, face: Face) -> Fit:
+        assert self._tracker is not None
+        return self._tracker.measure(image, face.landmarks)
+
+    def _acquire(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
+        """A face (re)appeared: take the one the model fits best, and start checking it."""
+        fits = [(self._measure(image, f), f) for f in faces[:3]]
+        best, face = min(fits, key=lambda fv: fv[0].residual)
+        if not np.isfinite(best.residual):
+            return None
+        self.stats.restarts += 1
+        self._state = "verify"
+        self._verify = [best.residual]
+        self._acquired_residual = best.residual
+        self._since_acquire = 0
+        self._verified_at_acquire = True
+        self._face_box = face.box
+        self._estimator.reset()
+        return best
+
+    def _follow(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
+        """The tracked face in this frame: the one nearest where it was; lost if it fits badly."""
+        from espace_live.face.landmarker import _iou
+
+        boxes = np.array([f.box for f in faces]).reshape(-1, 4)
+        overlap = _iou(self._face_box, boxes)
+        face = faces[int(np.argmax(overlap))]
+        if float(overlap.max()) < 0.2:
+            self._lose()
+            return self._acquire(image, faces)
+        self._face_box = face.box
+        fit = self._measure(image, face)
+        lost_at = max(self._acquired_residual * LOST_FACTOR, 0.75 * self.model.residual_threshold)
+        if not np.isfinite(fit.residual) or fit.residual > lost_at:
+            # A hand over the mouth: cut to the original until the face fits again, then fade in
+            # (the person was checked already).
+            self._since_acquire = 0
+            self._verified_at_acquire = False
+            return None
+        if self._state == "verify":
+            self._verify.append(fit.residual)
+            if len(self._verify) >= VERIFY_FRAMES:
+                self._decide_person()
+                if self._state == "stranger":
+                    return None
+        return fit
+
+    def _refine(self, image: np.ndarray, fit: Fit) -> Fit:
+        """The eigen-tracker's fit from the landmarker's points, where it fits better."""
+        assert self._tracker is not None
+        refined = self._tracker.start(image, fit.points)
+        return refined if refined.residual < fit.residual else fit
+
+    def _decide_person(self) -> None:
+        residual = float(np.median(self._verify))
+        if residual > self.model.residual_threshold:
+            self._state = "stranger"
+            self._since_acquire = 0
+            self.stats.stranger = True
+            if not self._warned:
+                self._warned = True
+                self._warn(STRANGER_MESSAGE)
+        else:
+            self._state = "track"
+            self._acquired_residual = max(residual, 1e-3)
+
+    def _lose(self) -> None:
+        self._state = "search" if self._state != "stranger" else "stranger"
+        self._since_acquire = 0
+
+    # -- emitting ------------------------------------------------------------------------------
+
+    def _emit(self) -> Frame:
+        entry = self._entries.popleft()
+        self._history.append(entry)
+        if entry.y is None:
+            return entry.frame
+        t0 = time.perf_counter()
+        bundle, slot = self._bundle(entry)
+        m = self.model
+        if self.auto:
+            residuals = m.style_residuals(bundle)
+            style = self._estimator.update(residuals)
+            source = self._estimator.weights(style)
+            self.stats.source_style = self.styles[style]
+        else:
+            assert self.source is not None
+            source = self.source
+        if np.allclose(source, self.target) and not self.absolute:
+            self.stats.restyle_s.append(time.perf_counter() - t0)
+            return entry.frame
+        delta, absolute = m.restyle(bundle, source, self.target)
+        y = entry.y
+        dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
+        self.stats.restyle_s.append(time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        image = self._synthesise(entry, dy)
+        self.stats.synthesis_s.append(time.perf_counter() - t1)
+        self.stats.restyled += 1
+        return replace(entry.frame, image=image)
+
+    def _bundle(self, entry: _Entry) -> tuple[np.ndarray, int]:
+        """The M-frame bundle around ``entry`` (edge frames repeated) and the entry's slot."""
+        m = self.model
+        k = m.K
+        slot = self.bundle - 1 - self.lookahead
+        past = [e for e in list(self._history)[:-1] if e.y is not None][-slot:] if slot else []
+        future = [e for e in list(self._entries)[: self.lookahead] if e.y is not None]
+        seq: list[Any] = [*past, entry, *future]
+        centre = len(past)
+        buf = self._bundle_buf
+        for i in range(self.bundle):
+            j = min(max(i - slot + centre, 0), len(seq) - 1)
+            buf[i * k : (i + 1) * k] = seq[j].y
+        return buf, slot
+
+    def _synthesise(self, entry: _Entry, dy: np.ndarray) -> np.ndarray:
+        m = self.model
+        fit = entry.fit
+        assert fit is not None
+        image = entry.frame.image
+        if self._synth is None or self._synth.shape != image.shape:
+            if self._synthesis_mesh is None:
+                self._synthesis_mesh = build_synthesis_mesh(m.appearance.ref_shape)
+            self._synth = Synthesizer(self._synthesis_mesh, m.appearance.sampler, image.shape)
+        assert entry.pose is not None
+        dx_ref, dg = delta_to_shape_texture(m.appearance, dy)
+        linear = entry.pose[:, :2].astype(np.float32)
+        dst = fit.points + dx_ref.astype(np.float32) @ linear.T
+        dg = dg / np.float32(entry.gain)
+        out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade)
+        return out

@@ -1,0 +1,217 @@
+"""Detail-preserving synthesis of a restyled face (DESIGN §1, issue "Live restyle").
+
+The restyled face is the *input* face warped to the restyled shape, plus the texture change the
+model predicts (Δg), never a PCA reconstruction: identity detail, skin texture and noise survive.
+
+The warp runs over an extended mesh: the appearance mesh plus a ring of anchor points around the
+face that do not move. Inside the ring the input is warped piecewise-affinely, so a jaw that
+closes pulls the skin below it up instead of leaving the old chin visible; at the ring the warp
+is the identity, so the feathered composite has no seam. The soft mask is defined once in the
+reference frame and warped with the face each frame. Where the restyled mouth opens wider than
+the input's, the input's mouth interior is stretched to the new opening and darkened towards a
+cavity colour in proportion to how much it was stretched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+from espace_live.face import mesh
+from espace_live.face.warp import (
+    TextureSampler,
+    build_sampler,
+    composite,
+    mesh_bbox,
+    reference_soft_mask,
+    render_texture,
+    warp_piecewise_affine,
+    warp_soft_mask,
+)
+
+#: Ring anchors: this many points around the face, at this fraction of the face size outside.
+RING_POINTS = 24
+RING_MARGIN = 0.07
+FEATHER = 0.06  # of the face size, in the reference frame
+
+
+@dataclass(frozen=True, eq=False)
+class SynthesisMesh:
+    """The extended mesh of the synthesis warp, in the appearance model's reference frame.
+
+    Attributes
+    ----------
+    ref_points : (n + R, 2) float32 ndarray
+        The mean shape (n points, SUBSET order) followed by R ring anchors, x, y.
+    triangles : (M, 3) int32 ndarray
+        Over the extended points; the mouth interior is covered (so it can be stretched).
+    mouth_triangles : (Mm, 3) int32 ndarray
+        The triangles inside the inner lip contour.
+    mask_sampler : TextureSampler
+        Raster of the extended mesh in its own reference image (for the soft mask).
+    soft_mask : (h, w) float32 ndarray
+        1 over the face, feathered to 0 at the ring.
+    n_face : int
+        n, the number of appearance-mesh points.
+    """
+
+    ref_points: np.ndarray
+    triangles: np.ndarray
+    mouth_triangles: np.ndarray
+    mask_sampler: TextureSampler
+    soft_mask: np.ndarray
+    n_face: int
+
+
+def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
+    """Build the extended mesh around a reference-frame mean shape.
+
+    Parameters
+    ----------
+    ref_shape : (n, 2) ndarray
+        The appearance model's mean shape, x, y, in SUBSET order.
+    """
+    ref = np.asarray(ref_shape, np.float64)
+    n = len(ref)
+    oval = ref[mesh.REGION_POSITIONS["face_oval"]]
+    centre = oval.mean(axis=0)
+    size = float(np.ptp(oval, axis=0).max())
+    angles = np.linspace(0, 2 * np.pi, RING_POINTS, endpoint=False)
+    # The ring follows the face oval outwards, so it stays close to the face everywhere.
+    radial = oval - centre
+    theta = np.arctan2(radial[:, 1], radial[:, 0])
+    radius = np.hypot(radial[:, 0], radial[:, 1])
+    order = np.argsort(theta)
+    r_at = np.interp(angles, theta[order], radius[order], period=2 * np.pi)
+    r_ring = r_at + RING_MARGIN * size
+    ring = centre + np.stack([np.cos(angles), np.sin(angles)], axis=1) * r_ring[:, None]
+    pts = np.vstack([ref, ring])
+    tri = Delaunay(pts).simplices.astype(np.int32)
+    inner = mesh.REGION_POSITIONS["inner_lips"]
+    inner_set = set(inner.tolist())
+    is_mouth = np.array([all(int(v) in inner_set for v in t) for t in tri])
+    # Delaunay over the whole set may bridge the lips differently from the appearance mesh; what
+    # matters here is only that the extended mesh covers the face once, mouth included.
+    mouth = tri[is_mouth]
+    shift = pts.min(axis=0) - 2.0
+    local = (pts - shift).astype(np.float32)
+    w, h = (np.ceil(local.max(axis=0)) + 3).astype(int)
+    sampler = build_sampler(local, tri, size=(int(w), int(h)))
+    soft = reference_soft_mask(sampler, feather_px=FEATHER * size)
+    return SynthesisMesh(
+        ref_points=pts.astype(np.float32),
+        triangles=tri,
+        mouth_triangles=mouth,
+        mask_sampler=sampler,
+        soft_mask=soft,
+        n_face=n,
+    )
+
+
+class Synthesizer:
+    """Renders restyled faces into frames; holds the per-frame buffers (one per stream).
+
+    Parameters
+    ----------
+    synthesis_mesh : SynthesisMesh
+    texture_sampler : TextureSampler
+        The appearance model's sampler (Δg lives in its reference frame).
+    frame_shape : (H, W, 3)
+    """
+
+    def __init__(self, synthesis_mesh: SynthesisMesh, texture_sampler: TextureSampler,
+                 frame_shape: tuple[int, int, int]) -> None:
+        self.mesh = synthesis_mesh
+        self.sampler = texture_sampler
+        h, w = frame_shape[:2]
+        self._warped = np.zeros((h, w, 3), np.float32)
+        self._alpha = np.zeros((h, w), np.float32)
+        self._dst = np.zeros((len(synthesis_mesh.ref_points), 2), np.float32)
+        self._src = np.zeros_like(self._dst)
+        self.shape = (h, w, 3)
+
+    def extended_points(self, face_points: np.ndarray, pose: np.ndarray,
+                        out: np.ndarray) -> np.ndarray:
+        """Face points followed by the ring anchors mapped to the image by ``pose``."""
+        n = self.mesh.n_face
+        out[:n] = face_points
+        ring = self.mesh.ref_points[n:]
+        out[n:] = ring @ pose[:, :2].T.astype(np.float32) + pose[:, 2].astype(np.float32)
+        return out
+
+    def render(
+        self,
+        image: np.ndarray,
+        src_points: np.ndarray,
+        dst_points: np.ndarray,
+        pose: np.ndarray,
+        delta_texture: np.ndarray | None,
+        *,
+        opacity: float = 1.0,
+        out: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+        """Warp the input face from ``src_points`` to ``dst_points``, add Δg, composite.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 ndarray
+            The input frame (not modified).
+        src_points, dst_points : (n, 2) ndarray
+            The fitted and the restyled face points, x, y image pixels.
+        pose : (2, 3) ndarray
+            The similarity reference frame → image (places the ring).
+        delta_texture : (P, 3) ndarray or None
+            The texture change in the appearance reference frame.
+        opacity : float
+            Scales the soft mask (the fade-in after a re-acquired track).
+        out : (H, W, 3) uint8 ndarray, optional
+            Receives the result (default: a copy of ``image``).
+
+        Returns
+        -------
+        out : (H, W, 3) uint8 ndarray
+        bbox : (x0, y0, x1, y1)
+            The only region that may differ from ``image``.
+        """
+        if out is None:
+            out = image.copy()
+        elif out is not image:
+            np.copyto(out, image)
+        src = self.extended_points(np.asarray(src_points, np.float32), pose, self._src)
+        dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst)
+        box = mesh_bbox(np.vstack([src, dst]), shape=image.shape, margin=2)
+        warp_piecewise_affine(image, src, dst, self.mesh.triangles, out=self._warped, bbox=box)
+        self._darken_mouth(src, dst, box)
+        if delta_texture is not None:
+            render_texture(self.sampler, delta_texture, dst[: self.mesh.n_face], out=self._warped,
+                           mode="add", bbox=box)
+        warp_soft_mask(self.mesh.mask_sampler, self.mesh.soft_mask,
+                       dst, out=self._alpha, bbox=box)
+        if opacity < 1.0:
+            x0, y0, x1, y1 = box
+            self._alpha[y0:y1, x0:x1] *= np.float32(max(opacity, 0.0))
+        composite(out, self._warped, self._alpha, bbox=box)
+        return out, box
+
+    def _darken_mouth(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> None:
+        """Where the new mouth opens wider than the input's, darken the stretched interior."""
+        up, lo = mesh.REGION_POSITIONS["inner_lips"][[5, 15]]  # points 13 and 14
+        before = float(np.hypot(*(src[lo] - src[up])))
+        after = float(np.hypot(*(dst[lo] - dst[up])))
+        if after <= before + 1.0 or len(self.mesh.mouth_triangles) == 0:
+            return
+        stretch = 1.0 - before / after  # 0: unchanged … 1: opened from shut
+        import cv2
+
+        inner = dst[mesh.REGION_POSITIONS["inner_lips"]]
+        x0, y0, x1, y1 = box
+        poly = np.round((inner - (x0, y0)) * 16).astype(np.int32)
+        region = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillPoly(region, [poly], 1, cv2.LINE_AA, 4)
+        k = np.float32(0.75 * stretch)
+        cavity = np.array([40.0, 18.0, 20.0], np.float32)
+        sub = self._warped[y0:y1, x0:x1]
+        sel = region > 0
+        sub[sel] = sub[sel] * (1 - k) + cavity * k

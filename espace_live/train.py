@@ -1,0 +1,323 @@
+"""Takes → model folder (DESIGN §1, §2): the offline trainer behind ``espace-live train``.
+
+    takes (video + audio) → generic landmarks (tracking mode) → appearance model → y per frame
+      → RASTA-PLP + DTW of each take's audio onto the reference take → aligned columns
+      → M-frame bundles → asymmetric + symmetric bilinear fits, auto-style subspaces
+      → model folder (ONNX graphs, arrays.npz, manifest.json, report.html)
+
+The trainer reads only the videos. A ground-truth sidecar that happens to sit beside a take is
+read by the report alone, after everything that goes into the model has been computed, so the
+graphs, arrays and manifest are byte-identical with or without sidecars.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from espace_live.errors import InputError, NoFaceError, UsageError
+from espace_live.face.landmarker import FaceLandmarker
+from espace_live.face.mesh import SUBSET
+from espace_live.face.tracker import EigenTracker, build_tracker_model
+from espace_live.learn import align, bilinear
+from espace_live.learn.appearance import AppearanceModel, fit_appearance_codes
+from espace_live.media.audio import read_audio
+from espace_live.media.frames import Frame
+from espace_live.media.source import open_source
+from espace_live.model import fit_auto_style, write_model_folder
+
+#: Share of a take's frames that may lack a face before training refuses it.
+MAX_MISSING = 0.2
+#: The "not this person" threshold is this many times the median of the tracker's residual on
+#: the training takes (a median, since a start from rough landmarks occasionally diverges).
+THRESHOLD_FACTOR = 6.0
+
+
+@dataclass(frozen=True)
+class Take:
+    """One training take: the style it is read in and its video file (with audio)."""
+
+    style: str
+    path: Path
+
+
+@dataclass
+class TakeData:
+    """What the first pass measured on one take."""
+
+    take: Take
+    points: np.ndarray  # (T, n, 2) float32 subset landmarks, NaN without a face
+    fps: float
+    n_frames: int
+    audio_offset: float = 0.0
+    features: np.ndarray = field(default_factory=lambda: np.zeros((0, 9)))
+    codes: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    @property
+    def missing(self) -> int:
+        return int(np.isnan(self.points[:, 0, 0]).sum())
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """The trainer's dimensions and choices (the ``train`` subcommand's options)."""
+
+    shape_modes: int = 32
+    texture_modes: int = 16
+    content_dim: int = 10
+    style_dim: int | None = None
+    bundle: int = 3
+    reference: str | None = None
+    dtw_band: float = 0.15
+    basis_dtype: str = "float16"
+
+
+def parse_takes(specs: Sequence[str]) -> list[Take]:
+    """Parse ``STYLE=PATH`` specs; styles must be distinct and at least two."""
+    takes = []
+    for spec in specs:
+        style, sep, path = spec.partition("=")
+        if not sep or not style or not path:
+            raise UsageError(f"bad --take {spec!r}: give STYLE=PATH")
+        takes.append(Take(style.strip(), Path(path)))
+    styles = [t.style for t in takes]
+    if len(set(styles)) != len(styles):
+        raise UsageError("each style may have one take: " + ", ".join(styles))
+    if len(takes) < 2:
+        raise UsageError("training needs takes in at least two styles")
+    for t in takes:
+        if not t.path.exists():
+            raise InputError(f"no such file: {t.path}")
+    return takes
+
+
+def _frames(path: Path) -> Iterator[Frame]:
+    with open_source(str(path)) as src:
+        for item in src:
+            if isinstance(item, Frame):
+                yield item
+
+
+def landmark_take(take: Take, *, landmarker: FaceLandmarker | None = None) -> TakeData:
+    """Landmarks of every frame of a take (tracking mode); NaN where no face is found."""
+    lm = landmarker or FaceLandmarker(tracking=True, max_faces=1)
+    lm.reset()
+    rows = []
+    with open_source(str(take.path)) as src:
+        fps = src.video.fps or 30.0
+        for item in src:
+            if not isinstance(item, Frame):
+                continue
+            faces = lm.process(item.image)
+            if faces:
+                rows.append(faces[0].landmarks[SUBSET].astype(np.float32))
+            else:
+                rows.append(np.full((len(SUBSET), 2), np.nan, np.float32))
+    if not rows:
+        raise InputError(f"{take.path} holds no video frame")
+    data = TakeData(take=take, points=np.stack(rows), fps=float(fps), n_frames=len(rows))
+    if data.missing > MAX_MISSING * data.n_frames:
+        raise NoFaceError(
+            f"{take.path}: no face in {data.missing} of {data.n_frames} frames "
+            f"(check it with: espace-live landmarks {take.path} --draw check.png)"
+        )
+    return data
+
+
+def audio_features(data: TakeData) -> None:
+    """RASTA-PLP of the take's audio at 16 kHz, and the audio's offset from the first frame."""
+    track = read_audio(data.take.path, sample_rate=16000)
+    if track.duration < 0.5:
+        raise InputError(
+            f"{data.take.path}: the audio is too short to align ({track.duration:.2f} s)"
+        )
+    data.features = align.rasta_plp(track.samples, sample_rate=track.sample_rate)
+    data.audio_offset = track.offset
+
+
+def aligned_columns(ref: TakeData, take: TakeData, *, band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Map a take onto the reference's frames; returns (columns (C, K), frame pairs (P, 2))."""
+    if take is ref:
+        pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
+    else:
+        path, _ = align.align_takes(ref.features, take.features, band=band)
+        pairs = align.frame_map(
+            path, hop_s=0.010, fps_take=take.fps, fps_ref=ref.fps, n_frames_take=take.n_frames,
+            n_frames_ref=ref.n_frames, audio_offset_ref=ref.audio_offset,
+            audio_offset_take=take.audio_offset,
+        )
+    return align.columns_for_reference(pairs, take.codes, ref.n_frames), pairs
+
+
+def bundles(columns: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stack M consecutive columns (eq. 16); bundles touching a face-less frame in any style are
+    left out in every style alike.
+
+    Parameters
+    ----------
+    columns : (S, C, K) ndarray
+    m : int
+
+    Returns
+    -------
+    y3 : (S, C', M·K) ndarray
+    starts : (C',) int ndarray
+        The first reference frame of each kept bundle.
+    """
+    s, c, k = columns.shape
+    if c < m:
+        raise UsageError(f"a take of {c} frames cannot fill a bundle of {m}")
+    starts = np.arange(c - m + 1)
+    stacked = np.stack([columns[:, i : i + c - m + 1] for i in range(m)], axis=2)  # (S, C', M, K)
+    ok = np.isfinite(stacked).all(axis=(0, 2, 3))
+    return stacked[:, ok].reshape(s, int(ok.sum()), m * k), starts[ok]
+
+
+def residual_threshold(
+    model: AppearanceModel, takes: list[TakeData], *, every: int = 4
+) -> tuple[float, np.ndarray]:
+    """Calibrate "not this person": the eigen-tracker's residual on the training frames."""
+    tm = build_tracker_model(
+        ref_shape=model.ref_shape, ref_size=model.ref_size, triangles=model.triangles,
+        shape_modes=model.Ps, shape_var=model.shape_var, tex_mean=model.g0, tex_modes=model.Pg,
+        ws=model.ws, wg=model.wg,
+    )
+    tracker = EigenTracker(tm)
+    residuals = []
+    for data in takes:
+        for i, frame in enumerate(_frames(data.take.path)):
+            if i % every or not np.isfinite(data.points[i]).all():
+                continue
+            # The residual at the landmarker's points, as the Restyler measures a live face.
+            residuals.append(tracker.measure(frame.image, data.points[i]).residual)
+    r = np.asarray(residuals, np.float64)
+    r = r[np.isfinite(r)]
+    if r.size == 0:
+        raise NoFaceError("the tracker could not fit any training frame")
+    return float(np.median(r) * THRESHOLD_FACTOR), r
+
+
+def train(
+    takes: Sequence[Take],
+    out_dir: str | Path,
+    *,
+    options: TrainOptions | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Train a model folder from takes of one text in several styles.
+
+    Parameters
+    ----------
+    takes : sequence of Take
+        One per style, each a video with the speech audio.
+    out_dir : path
+        The model folder to write.
+    options : TrainOptions
+    progress : callable, optional
+        Receives one-line progress messages.
+
+    Returns
+    -------
+    dict
+        The manifest written, plus (not in the file) ``"timings"`` (seconds per stage),
+        ``"frame_pairs"`` (style → (P, 2) reference/take frame pairs of the alignment) and
+        ``"bundle_starts"``.
+    """
+    opts = options or TrainOptions()
+    say = progress or (lambda _m: None)
+    timings: dict[str, float] = {}
+    styles = [t.style for t in takes]
+    ref_style = opts.reference or styles[0]
+    if ref_style not in styles:
+        raise UsageError(f"--reference {ref_style!r} is not one of the takes' styles")
+
+    t0 = time.perf_counter()
+    landmarker = FaceLandmarker(tracking=True, max_faces=1)
+    data = []
+    for take in takes:
+        say(f"landmarks: {take.style} ({take.path.name})")
+        d = landmark_take(take, landmarker=landmarker)
+        audio_features(d)
+        data.append(d)
+    timings["landmarks_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("appearance model")
+    shapes = np.concatenate([d.points for d in data])
+
+    def images() -> Iterator[np.ndarray]:
+        for d in data:
+            for f in _frames(d.take.path):
+                yield f.image
+
+    fit = fit_appearance_codes(shapes, images(), shape_modes=opts.shape_modes,
+                               texture_modes=opts.texture_modes)
+    app = fit.model
+    start = 0
+    for d in data:
+        d.codes = fit.codes[start : start + d.n_frames]
+        start += d.n_frames
+    timings["appearance_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("audio alignment")
+    ref = data[styles.index(ref_style)]
+    cols = []
+    paths = {}
+    for d in data:
+        c, pairs = aligned_columns(ref, d, band=opts.dtw_band)
+        cols.append(c)
+        paths[d.take.style] = pairs
+    columns = np.stack(cols)  # (S, C, K)
+    timings["alignment_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("bilinear models")
+    y3, starts = bundles(columns, opts.bundle)
+    j = opts.content_dim
+    if y3.shape[1] < j:
+        raise UsageError(f"only {y3.shape[1]} bundles for --content-dim {j}: record longer takes")
+    asym = bilinear.fit_asymmetric(y3, content_dim=j)
+    sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
+    auto = fit_auto_style(y3, dim=min(j, y3.shape[1] - 1))
+    mean_y = np.stack([np.nanmean(d.codes, axis=0) for d in data]).astype(np.float32)
+    timings["bilinear_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("calibrating the person check")
+    threshold, own = residual_threshold(app, data)
+    timings["calibration_s"] = time.perf_counter() - t0
+
+    recon = bilinear.stack(y3) - asym.W.reshape(len(styles) * y3.shape[2], j) @ asym.B
+    stats = {
+        "takes": {d.take.style: {"frames": d.n_frames, "frames_without_face": d.missing,
+                                 "fps": round(d.fps, 3)} for d in data},
+        "reference": ref_style,
+        "bundles": int(y3.shape[1]),
+        "shape_variance_explained": round(float(app.shape_explained), 6),
+        "texture_variance_explained": [round(float(v), 6) for v in app.texture_explained],
+        "bilinear_relative_error": round(float(np.linalg.norm(recon) /
+                                               np.linalg.norm(bilinear.stack(y3))), 6),
+        "tracker_residual_median": round(float(np.median(own)), 4),
+    }
+    t0 = time.perf_counter()
+    say(f"writing {out_dir}")
+    from espace_live.learn.report import training_report
+
+    html, assets = training_report(
+        app=app, data=data, columns=columns, y3=y3, asymmetric=asym, paths=paths,
+        ref=ref, residuals=own, threshold=threshold, styles=styles,
+    )
+    manifest = write_model_folder(
+        out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,
+        bundle=opts.bundle, auto_style=auto, residual_threshold=threshold, stats=stats,
+        report_html=html, report_assets=assets, style_mean_y=mean_y,
+        basis_dtype=opts.basis_dtype,  # type: ignore[arg-type]
+    )
+    timings["write_s"] = time.perf_counter() - t0
+    return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths}

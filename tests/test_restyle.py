@@ -1,0 +1,108 @@
+"""The Restyler's behaviour: frame accounting, identity short-cuts, background, strangers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from espace_live.errors import UsageError
+from espace_live.media.frames import Frame
+from espace_live.model import load_model
+from espace_live.restyle import STRANGER_MESSAGE, Restyler
+from espace_live.synth.measure import decode_frames
+
+
+@pytest.fixture(scope="module")
+def model(trained_model: tuple[Path, dict[str, Any]]) -> Any:
+    return load_model(trained_model[0])
+
+
+@pytest.fixture(scope="module")
+def frames(test_clip: Path) -> list[Frame]:
+    return [Frame(img, i, None, i) for i, img in enumerate(decode_frames(test_clip))]
+
+
+def _run(r: Restyler, frames: list[Frame]) -> list[Frame]:
+    out: list[Frame] = []
+    for f in frames:
+        out += r.push(f)
+    return out + r.flush()
+
+
+@pytest.mark.parametrize("lookahead", [0, 1, 2])
+def test_every_frame_comes_out_once_in_order(model: Any, frames: list[Frame],
+                                             lookahead: int) -> None:
+    r = Restyler(model, style="neutral", source_style="happy", lookahead=lookahead)
+    out: list[Frame] = []
+    for i, f in enumerate(frames[:20]):
+        got = r.push(f)
+        out += got
+        assert len(out) == max(0, i + 1 - lookahead)
+    out += r.flush()
+    assert [f.pts for f in out] == [f.pts for f in frames[:20]]
+    assert r.stats.restyled > 0
+
+
+def test_identity_cases_return_the_input_arrays(model: Any, frames: list[Frame]) -> None:
+    for r in (Restyler(model, style="neutral", source_style="happy", strength=0.0),
+              Restyler(model, style="happy", source_style="happy")):
+        out = _run(r, frames[:10])
+        assert all(o.image is f.image for o, f in zip(out, frames[:10], strict=True))
+
+
+def test_background_is_untouched(model: Any, frames: list[Frame], test_clip: Path) -> None:
+    # DESIGN §3.5: the face mask is the hull of the source's and the truth's landmarks.
+    source = np.load(test_clip.with_suffix(".npz"))["landmarks"]
+    truth = np.load(test_clip.with_name("happy.as_neutral.npz"))["landmarks"]
+    out = _run(Restyler(model, style="neutral", source_style="happy"), frames)
+    changed = 0
+    for i, (o, f) in enumerate(zip(out, frames, strict=True)):
+        mask = np.zeros(f.image.shape[:2], np.uint8)
+        pts = np.vstack([source[i], truth[i]]).astype(np.float32)
+        cv2.fillConvexPoly(mask, cv2.convexHull(pts).astype(np.int32), 1)
+        near = cv2.dilate(mask, np.ones((61, 61), np.uint8)) > 0  # the mask, 5 + 25 px around
+        assert np.array_equal(o.image[~near], f.image[~near]), i
+        changed += int(not np.array_equal(o.image, f.image))
+    assert changed > len(frames) // 2
+
+
+def test_the_change_moves_towards_the_truth(model: Any, frames: list[Frame],
+                                            test_clip: Path) -> None:
+    truth = list(decode_frames(test_clip.with_name("happy.as_neutral.mp4")))
+    out = _run(Restyler(model, style="neutral", source_style="happy"), frames)
+    lm = np.load(test_clip.with_suffix(".npz"))["landmarks"]
+    num = den = 0.0
+    for i, o in enumerate(out):
+        mask = np.zeros(o.image.shape[:2], np.uint8)
+        cv2.fillConvexPoly(mask, cv2.convexHull(lm[i].astype(np.float32)).astype(np.int32), 1)
+        m = mask > 0
+        num += float(((o.image.astype(float) - truth[i]) ** 2)[m].sum())
+        den += float(((frames[i].image.astype(float) - truth[i]) ** 2)[m].sum())
+    assert num / den < 1.05  # measured in docs/benchmarks.md; here: not worse than the input
+
+
+def test_a_stranger_is_left_alone_and_warned_once(model: Any) -> None:
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+
+    warnings: list[str] = []
+    path = Path(model.path).parent / "stranger.mp4"
+    render_clip(path, style="neutral", text="Hello there.", seed=2, scenario="stranger")
+    frames = [Frame(img, i, None, i) for i, img in enumerate(decode_frames(path))]
+    out = _run(Restyler(model, style="happy", source_style="neutral", warn=warnings.append),
+               frames)
+    assert all(np.array_equal(o.image, f.image) for o, f in zip(out, frames, strict=True))
+    assert warnings == [STRANGER_MESSAGE]
+
+
+def test_bad_options(model: Any) -> None:
+    with pytest.raises(UsageError):
+        Restyler(model, style="sleepy")
+    with pytest.raises(UsageError):
+        Restyler(model, lookahead=3)
+    with pytest.raises(UsageError):
+        Restyler(model, strength=-1)

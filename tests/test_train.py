@@ -1,0 +1,111 @@
+"""The trainer end to end on synthetic takes: alignment, sidecar independence, closures, CLI."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from espace_live.cli import main
+from espace_live.errors import UsageError
+from espace_live.face.mesh import LOWER_LIP_INNER, SUBSET, UPPER_LIP_INNER
+from espace_live.learn.report import alignment_error
+from espace_live.model import load_model
+from espace_live.train import Take, TrainOptions, bundles, landmark_take, parse_takes, train
+
+STYLES = ("neutral", "happy", "angry")
+
+
+@pytest.fixture(scope="module")
+def takes(synthetic_takes: list[Take]) -> list[Take]:
+    return synthetic_takes
+
+
+@pytest.fixture(scope="module")
+def trained(trained_model: tuple[Path, dict]) -> tuple[Path, dict]:
+    return trained_model
+
+
+def test_alignment_beats_a_linear_stretch(takes: list[Take], trained: tuple[Path, dict]) -> None:
+    _, result = trained
+    ct_ref = np.load(takes[0].path.with_suffix(".npz"))["content_time"]
+    for take in takes[1:]:
+        ct = np.load(take.path.with_suffix(".npz"))["content_time"]
+        pairs = result["frame_pairs"][take.style]
+        err = alignment_error(pairs, ct_ref, ct, 30.0)
+        n = len(ct)
+        lin = np.stack([np.round(np.arange(n) * (len(ct_ref) - 1) / (n - 1)).astype(int),
+                        np.arange(n)], axis=1)
+        err_lin = alignment_error(lin, ct_ref, ct, 30.0)
+        assert err <= 1.0, take.style
+        assert err <= 0.5 * err_lin, (take.style, err, err_lin)
+        per = 30.0 * np.abs(ct_ref[pairs[:, 0]] - ct[pairs[:, 1]])
+        assert np.percentile(per, 95) <= 3.0
+
+
+def test_model_folder_loads_and_info_prints(trained: tuple[Path, dict],
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    path, _ = trained
+    model = load_model(path)
+    assert model.styles == STYLES and model.bundle == 3 and model.J == 8
+    assert (path / "report.html").exists() and (path / "alignment.png").exists()
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "neutral, happy, angry" in out and "J=8" in out
+
+
+def test_training_ignores_sidecars(takes: list[Take], trained: tuple[Path, dict],
+                                   tmp_path: Path) -> None:
+    bare = []
+    for take in takes:
+        dst = tmp_path / take.path.name
+        shutil.copy(take.path, dst)
+        bare.append(Take(take.style, dst))
+    assert not any(t.path.with_suffix(".npz").exists() for t in bare)
+    out = tmp_path / "bare_model"
+    train(bare, out, options=TrainOptions(content_dim=8))
+    ref, _ = trained
+    for name in ("encode.onnx", "decode.onnx", "restyle.onnx", "style_residuals.onnx",
+                 "arrays.npz", "manifest.json"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+
+
+def test_brief_lip_closures_survive_landmarking(takes: list[Take]) -> None:
+    take = takes[1]
+    data = landmark_take(take)
+    side = np.load(take.path.with_suffix(".npz"))
+    truth = side["landmarks"]
+    pos_up = int(np.flatnonzero(SUBSET == UPPER_LIP_INNER)[0])
+    pos_lo = int(np.flatnonzero(SUBSET == LOWER_LIP_INNER)[0])
+    opening = np.linalg.norm(data.points[:, pos_up] - data.points[:, pos_lo], axis=1)
+    true_open = np.linalg.norm(truth[:, UPPER_LIP_INNER] - truth[:, LOWER_LIP_INNER], axis=1)
+    closed = true_open < 1.0
+    # Runs of closed frames in the truth: each must dip in the trainer's landmarks too (no
+    # smoothing may fill a brief closure in), to well under the open mouth's opening.
+    edges = np.flatnonzero(np.diff(np.r_[0, closed.astype(int), 0]))
+    runs = list(zip(edges[::2], edges[1::2], strict=True))
+    assert len(runs) >= 3
+    open_median = float(np.median(opening[true_open > 8]))
+    for a, b in runs:
+        assert opening[a:b].min() < 0.4 * open_median, (a, b, opening[a:b].min(), open_median)
+
+
+def test_bundles_leave_out_faceless_frames_in_every_style() -> None:
+    cols = np.arange(2 * 10 * 4, dtype=float).reshape(2, 10, 4)
+    cols[1, 4] = np.nan
+    y3, starts = bundles(cols, 3)
+    assert y3.shape == (2, 5, 12)
+    assert list(starts) == [0, 1, 5, 6, 7]
+    np.testing.assert_array_equal(y3[0, 2], cols[0, 5:8].ravel())
+
+
+def test_bad_takes_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(UsageError):
+        parse_takes(["neutral"])
+    with pytest.raises(UsageError):
+        parse_takes([f"neutral={tmp_path}", f"neutral={tmp_path}"])
+    assert main(["train", "--take", "neutral=x.mp4", "-o", str(tmp_path / "m")]) == 2
+    assert main(["train", "--take", "a=missing.mp4", "--take", "b=missing2.mp4",
+                 "-o", str(tmp_path / "m")]) == 1
