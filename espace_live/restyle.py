@@ -113,6 +113,9 @@ class Restyler:
         Where the face's points come from each frame: the generic landmarker in tracking mode,
         or that refined by the eigen-tracker (the person-specific fit). Either way the
         eigen-tracker's residual at the points decides "this person or not" and a lost track.
+    baseline : {None, "constant"}
+        ``"constant"`` replaces the model's Δy by the difference of the styles' mean y (the
+        constant-offset baseline of DESIGN §3.5), through the same synthesis.
     warn : callable, optional
         Receives one-line warnings (default: stderr).
 
@@ -129,6 +132,7 @@ class Restyler:
         lookahead: int | None = None,
         absolute: bool = False,
         tracking: str = "landmarks",
+        baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
     ) -> None:
         self.model = model if isinstance(model, Model) else load_model(model)
@@ -147,6 +151,9 @@ class Restyler:
         if tracking not in ("landmarks", "eigen"):
             raise UsageError(f"tracking must be 'landmarks' or 'eigen', got {tracking!r}")
         self.tracking = tracking
+        if baseline not in (None, "constant"):
+            raise UsageError(f"baseline must be None or 'constant', got {baseline!r}")
+        self.baseline = baseline
         self._face_box = np.zeros(4, np.float32)
         self._verified_at_acquire = True
         self.target = parse_mix(style, self.styles)
@@ -329,9 +336,13 @@ class Restyler:
         if np.allclose(source, self.target) and not self.absolute:
             self.stats.restyle_s.append(time.perf_counter() - t0)
             return entry.frame
-        delta, absolute = m.restyle(bundle, source, self.target)
         y = entry.y
-        dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
+        if self.baseline == "constant":
+            mean_y = m.arrays["style_mean_y"].astype(np.float32)
+            dy = self.strength * ((self.target - source).astype(np.float32) @ mean_y)
+        else:
+            delta, absolute = m.restyle(bundle, source, self.target)
+            dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
         self.stats.restyle_s.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
         image = self._synthesise(entry, dy)

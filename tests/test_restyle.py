@@ -99,7 +99,17 @@ def test_a_stranger_is_left_alone_and_warned_once(model: Any) -> None:
     assert warnings == [STRANGER_MESSAGE]
 
 
+def test_constant_offset_baseline_changes_faces_by_the_style_means(
+    model: Any, frames: list[Frame]
+) -> None:
+    out = _run(Restyler(model, style="neutral", source_style="happy", baseline="constant"),
+               frames[:20])
+    assert sum(not np.array_equal(o.image, f.image) for o, f in zip(out, frames, strict=False)) > 5
+
+
 def test_bad_options(model: Any) -> None:
+    with pytest.raises(UsageError):
+        Restyler(model, baseline="median")
     with pytest.raises(UsageError):
         Restyler(model, style="sleepy")
     with pytest.raises(UsageError):
