@@ -97,6 +97,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         help="how much of the predicted change to apply (default 1)",
     )
     p.add_argument(
+        "--texture-strength",
+        type=float,
+        default=0.5,
+        metavar="X",
+        help="scale of the texture change relative to --strength (default 0.5)",
+    )
+    p.add_argument(
         "--lookahead",
         type=_int_range(0, 64),
         default=None,

@@ -109,6 +109,9 @@ class Restyler:
     absolute : bool
         Output the model's reconstruction of the target (the paper's eq. 13) instead of the
         input plus the change.
+    texture_strength : float
+        Scale of the texture part of the change, relative to ``strength`` (docs/method.md: the
+        predicted texture change is noisier than the shape change; 0.5 measured best).
     tracking : {"landmarks", "eigen"}
         Where the face's points come from each frame: the generic landmarker in tracking mode,
         or that refined by the eigen-tracker (the person-specific fit). Either way the
@@ -131,6 +134,7 @@ class Restyler:
         strength: float = 1.0,
         lookahead: int | None = None,
         absolute: bool = False,
+        texture_strength: float = 0.5,
         tracking: str = "landmarks",
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
@@ -147,6 +151,9 @@ class Restyler:
             raise UsageError(f"strength must be a non-negative number, got {strength}")
         self.lookahead = int(lookahead)
         self.strength = float(strength)
+        if not np.isfinite(texture_strength) or texture_strength < 0:
+            raise UsageError(f"texture strength must be non-negative, got {texture_strength}")
+        self.texture_strength = float(texture_strength)
         self.absolute = bool(absolute)
         if tracking not in ("landmarks", "eigen"):
             raise UsageError(f"tracking must be 'landmarks' or 'eigen', got {tracking!r}")
@@ -378,6 +385,6 @@ class Restyler:
         dx_ref, dg = delta_to_shape_texture(m.appearance, dy)
         linear = entry.pose[:, :2].astype(np.float32)
         dst = fit.points + dx_ref.astype(np.float32) @ linear.T
-        dg = dg / np.float32(entry.gain)
+        dg = dg * np.float32(self.texture_strength / entry.gain)
         out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade)
         return out

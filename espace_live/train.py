@@ -74,6 +74,10 @@ class TrainOptions:
     bundle: int = 3
     reference: str | None = None
     dtw_band: float = 0.15
+    #: Ridge of the content estimate, relative to each style block's largest singular value
+    #: (docs/method.md: with the plain pseudo-inverse, held-out takes came out worse than
+    #: untouched).
+    ridge: float = 0.1
     basis_dtype: str = "float16"
 
 
@@ -282,7 +286,7 @@ def train(
     j = opts.content_dim
     if y3.shape[1] < j:
         raise UsageError(f"only {y3.shape[1]} bundles for --content-dim {j}: record longer takes")
-    asym = bilinear.fit_asymmetric(y3, content_dim=j)
+    asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=opts.ridge)
     sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
     auto = fit_auto_style(y3, dim=min(j, y3.shape[1] - 1))
     mean_y = np.stack([np.nanmean(d.codes, axis=0) for d in data]).astype(np.float32)

@@ -255,3 +255,20 @@ def test_symmetric_rejects_bad_dimensions():
         bl.fit_symmetric(y3, style_dim=4, content_dim=2)
     with pytest.raises(UsageError):
         bl.fit_symmetric(y3, style_dim=1, content_dim=5)  # J > I·K
+
+
+def test_ridge_pinv_is_the_pinv_at_zero_and_damps_small_directions() -> None:
+    rng = np.random.default_rng(3)
+    u, _ = np.linalg.qr(rng.normal(size=(12, 4)))
+    v, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    w = (u * np.array([10.0, 5.0, 1.0, 0.1])) @ v.T
+    np.testing.assert_allclose(bl.ridge_pinv(w, ridge=0.0), np.linalg.pinv(w), atol=1e-12)
+    r = bl.ridge_pinv(w, ridge=0.1)
+    gains = np.linalg.svd(r, compute_uv=False)
+    # 1/σ for large σ, but σ/(σ² + 1) ≤ 0.5 instead of 10 for the smallest.
+    assert gains.max() < 1.0 and abs(np.sort(gains)[0] - 10 / 101) < 1e-9
+    model = bl.fit_asymmetric(rng.normal(size=(2, 30, 6)), content_dim=3, ridge=0.1)
+    y = rng.normal(size=6)
+    one = np.array([1.0, 0.0])
+    d = bl.restyle_delta(model, y, source_weights=one, target_weights=one)
+    assert np.abs(d).max() == 0

@@ -129,7 +129,23 @@ class AsymmetricModel:
         return int(self.W.shape[2])
 
 
-def fit_asymmetric(y3: np.ndarray, *, content_dim: int) -> AsymmetricModel:
+def ridge_pinv(w: np.ndarray, *, ridge: float) -> np.ndarray:
+    """``(WᵀW + λI)⁻¹Wᵀ`` with ``λ = (ridge·σ_max(W))²``; ``ridge`` 0 is the pseudo-inverse.
+
+    Parameters
+    ----------
+    w : (K, J) ndarray
+    ridge : float
+        Regularisation relative to W's largest singular value.
+    """
+    if ridge <= 0:
+        return np.linalg.pinv(w)
+    u, sv, vh = np.linalg.svd(w, full_matrices=False)
+    lam = (ridge * sv[0]) ** 2
+    return (vh.T * (sv / (sv * sv + lam))) @ u.T
+
+
+def fit_asymmetric(y3: np.ndarray, *, content_dim: int, ridge: float = 0.0) -> AsymmetricModel:
     """Fit the asymmetric bilinear model: ``SVD(Y) = UΣVᵀ``, ``W = (UΣ)[:, :J]``, ``B = Vᵀ[:J]``.
 
     Parameters
@@ -138,6 +154,10 @@ def fit_asymmetric(y3: np.ndarray, *, content_dim: int) -> AsymmetricModel:
         Training columns, styles first; columns of the same content index correspond.
     content_dim : int
         J, the content dimension.
+    ridge : float
+        Regularises each style's inverse (:func:`ridge_pinv`; 0 is eq. 12's pseudo-inverse).
+        A style block Wˢ is not orthogonal; its small singular values amplify whatever part of
+        a new observation the training content did not span, and the content estimate blows up.
 
     Returns
     -------
@@ -159,7 +179,7 @@ def fit_asymmetric(y3: np.ndarray, *, content_dim: int) -> AsymmetricModel:
         raise UsageError(f"content dimension {j} exceeds the stacked column length {s * k}")
     u, sv, vh = np.linalg.svd(stack(y3), full_matrices=False)
     w = (u[:, :j] * sv[:j]).reshape(s, k, j)
-    pinv = np.stack([np.linalg.pinv(w[i]) for i in range(s)])
+    pinv = np.stack([ridge_pinv(w[i], ridge=ridge) for i in range(s)])
     return AsymmetricModel(W=w, B=vh[:j].copy(), W_pinv=pinv, singular_values=sv)
 
 
