@@ -236,3 +236,16 @@ def test_the_tracker_model_is_built_from_the_loaded_arrays(folder: Path) -> None
     assert tm is model.tracker_model
     assert tm.sampler.n_pixels == model.appearance.n_pixels
     assert model.manifest["residual_measure"] == "tracker_residual"
+
+
+def test_the_cli_refuses_a_bad_folder_with_one_line(copy: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from espace_live.cli import main
+
+    data = bytearray((copy / "restyle.onnx").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (copy / "restyle.onnx").write_bytes(bytes(data))
+    assert main(["info", str(copy)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "restyle.onnx" in err[0]
+    assert main(["--model", str(copy), "missing.mp4", "-o", "null"]) == 1
