@@ -206,3 +206,13 @@ def test_parser_knows_every_subcommand() -> None:
         with pytest.raises(SystemExit) as exc:
             parser.parse_args([cmd, "--help"])
         assert exc.value.code == 0
+
+
+def test_the_console_script_is_installed_with_the_package() -> None:
+    import espace_live
+
+    script = Path(sys.executable).parent / "espace-live"
+    if "site-packages" not in espace_live.__file__:
+        pytest.skip("running from a checkout: the console script comes with pip install")
+    out = subprocess.run([str(script), "--help"], capture_output=True, timeout=60, check=False)
+    assert out.returncode == 0 and b"synopsis" in out.stdout

@@ -50,7 +50,10 @@ def test_model_folder_loads_and_info_prints(trained: tuple[Path, dict],
     path, _ = trained
     model = load_model(path)
     assert model.styles == STYLES and model.bundle == 3 and model.J == 8
-    assert (path / "report.html").exists() and (path / "alignment.png").exists()
+    for name in ("report.html", "alignment.png", "spectra.png", "styles.png",
+                 "reconstruction.png"):
+        assert (path / name).stat().st_size > 1000, name
+    assert "linear stretch" in (path / "report.html").read_text()  # sidecars were beside
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "neutral, happy, angry" in out and "J=8" in out

@@ -1,7 +1,8 @@
 """The training report: ``report.html`` with PNG plots beside it.
 
 It shows the PCA spectra, each take's DTW path (over the ground-truth path when a synthetic-clip
-sidecar happens to sit beside the take), the style space, and the reconstruction error per take.
+sidecar happens to sit beside the take), the style space, and the bilinear model's
+reconstruction error per take (a table, and per bundle over time).
 Sidecars are read here only, after training: nothing in them reaches the model.
 """
 
@@ -74,6 +75,7 @@ def training_report(
                                        xlabel="mode", ylabel="share", logy=True)
 
     rows = []
+    recon_series = []
     ct_ref = _sidecar_content_time(ref.take.path)
     path_series = []
     for i, d in enumerate(data):
@@ -94,7 +96,15 @@ def training_report(
         w = asymmetric.W[i]
         recon = (w @ asymmetric.B).T
         rel = float(np.linalg.norm(block - recon)) / max(float(np.linalg.norm(block)), 1e-12)
+        per_bundle = np.linalg.norm(block - recon, axis=1) / max(
+            float(np.sqrt(np.mean(np.sum(block**2, axis=1)))), 1e-12
+        )
+        recon_series.append((d.take.style, np.arange(len(per_bundle)), per_bundle))
         rows.append((d.take.style, d.n_frames, d.missing, err_text, f"{rel:.4f}"))
+    assets["reconstruction.png"] = plots.plot(
+        recon_series, title="bilinear reconstruction error per bundle (relative to RMS bundle)",
+        xlabel="bundle (reference frame)", ylabel="relative error",
+    )
     assets["alignment.png"] = plots.plot(path_series, title="DTW paths onto the reference",
                                          xlabel="take frame", ylabel="reference frame")
     u, s_vals, _ = np.linalg.svd(np.stack([b.mean(axis=0) for b in y3]) -
@@ -127,6 +137,7 @@ truth, when present)</th><th>bilinear relative error</th></tr>
 <h2>PCA spectra</h2><img src="spectra.png" alt="PCA spectra">
 <h2>Alignment</h2><img src="alignment.png" alt="DTW paths">
 <h2>Style space</h2><img src="styles.png" alt="style space">
+<h2>Reconstruction error per take</h2><img src="reconstruction.png" alt="reconstruction error">
 </body></html>
 """
     return doc, assets
