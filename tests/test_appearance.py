@@ -54,6 +54,9 @@ def synthetic() -> dict:
     n = len(ref)
     comp = _similarity_complement(ref)
     modes = comp @ np.linalg.qr(rng.normal(size=(comp.shape[1], 4)))[0]
+    # Like real expressions, the modes leave the pose points (forehead, nose ridge) in place.
+    modes[np.repeat(np.isin(mesh.SUBSET, mesh.RIGID_468), 2)] = 0.0
+    modes = np.linalg.qr(modes)[0]
     coef = rng.normal(size=(F, 4)) * SHAPE_SD
     local = ref[None] + (coef @ modes.T).reshape(F, n, 2)
     sims = [_random_similarity(rng) for _ in range(F)]
@@ -179,10 +182,10 @@ def test_encode_of_decode_recovers_y(synthetic: dict) -> None:
         pts = apply_similarity(pose, shape_ref)
         y2 = A.encode(model, pts, tex)
         # Texture exactly; shape to second order (a least-squares similarity of x0 + δ onto x0
-        # shrinks it by about ‖δ‖² / ‖x0 − mean‖² over the pose points, here ~1e-3).
+        # shrinks it by about ‖δ‖² / ‖x0 − mean‖² over the nine pose points, here ~2e-2).
         np.testing.assert_allclose(y2[model.Ks :], y[model.Ks :], atol=1e-5)
         shape_scale = float(np.abs(y[: model.Ks]).max())
-        np.testing.assert_allclose(y2[: model.Ks], y[: model.Ks], atol=1e-2 * shape_scale)
+        np.testing.assert_allclose(y2[: model.Ks], y[: model.Ks], atol=3e-2 * shape_scale)
 
 
 def test_normalise_removes_the_pose(synthetic: dict) -> None:

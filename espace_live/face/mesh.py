@@ -79,12 +79,14 @@ def _positions() -> dict[str, np.ndarray]:
 #: Region name -> (k,) int64 positions in :data:`SUBSET` (rows of a subset shape).
 REGION_POSITIONS: dict[str, np.ndarray] = _positions()
 
-#: Points that expressions barely move (nose ridge and tip, upper forehead), by index into the
-#: 468: the pose of a face is the similarity that fits these, so that a raised brow or an open
-#: jaw is a change of shape and not a shift of the whole face.
-RIGID_468: tuple[int, ...] = (10, 338, 109, 297, 67, 168, 6, 197, 195, 5, 4, 1)
-#: Weight of every other point in the pose fit (small, not zero: it keeps the fit well posed).
-NONRIGID_WEIGHT = 0.05
+#: Points that expressions barely move (the nose ridge and the upper forehead), by index into
+#: the 468: the pose of a face is the similarity that fits these, so that a raised brow or an
+#: open jaw is a change of shape and not a shift of the whole face. (The glabella 168 moves
+#: with a frown and the nose tip 4, 1 with the upper lip: left out.)
+RIGID_468: tuple[int, ...] = (10, 338, 109, 297, 67, 6, 197, 195, 5)
+#: Weight of every other point in the pose fit. Any weight lets the ~150 other points pull the
+#: pose: 0.05 left half the style displacement in the pose (docs/method.md).
+NONRIGID_WEIGHT = 0.0
 
 
 def pose_weights() -> np.ndarray:

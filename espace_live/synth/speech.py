@@ -10,8 +10,9 @@ Two entry points:
 - :func:`synthesize` speaks a text at one rate and pitch.
 - :func:`speak_styled` speaks it in a named style: each phrase (text up to a punctuation mark)
   is one espeak call whose words carry their own SSML ``<prosody>`` rate, pitch and range drawn
-  from the style with a seeded RNG, and the pauses between phrases vary by style. Two takes in
-  different styles therefore differ by a non-uniform time warp, as acted takes do.
+  from the style with a seeded RNG, over a tempo contour per phrase and over the whole text
+  that each style shapes its own way, and the pauses between phrases vary by style. Two takes
+  in different styles therefore differ by a non-uniform time warp, as acted takes do.
 
 Every :class:`Speech` carries ``content_spans``: each phoneme's span in a *reference rendering*
 of the same text (the neutral style at its fixed rate, no variation, every pause removed).
@@ -151,6 +152,13 @@ class SpeechStyle:
     (probability ``emphasis_p``) is slowed by ``emphasis_slow`` and raised by ``emphasis_pitch``
     per cent; a phrase's last word is slowed by ``final_slow``. Pauses after ``,`` / ``;:—`` /
     ``.!?`` are log-normal around their means.
+
+    Each phrase also has its own tempo: a log-normal factor (``phrase_rate_sd``) and a contour
+    across it, the log rate changing by ``phrase_slope`` from its first word to its last
+    (positive: the phrase speeds up, as excited speakers rush; negative: it slows down and
+    trails off) and, with ``phrase_curve`` > 0, a middle faster than its ends (< 0: slower),
+    Over the whole text the log rate changes by ``passage_slope`` (warming up or tiring), so
+    two styles' takes differ in the shape of their tempo, not only its scale.
     """
 
     rate_wpm: float
@@ -168,23 +176,42 @@ class SpeechStyle:
     pause_clause: float
     pause_sentence: float
     pause_sd: float
+    phrase_rate_sd: float = 0.0
+    phrase_slope: float = 0.0
+    phrase_curve: float = 0.0
+    passage_slope: float = 0.0
 
 
+# fmt: off
 STYLES: dict[str, SpeechStyle] = {
     # rate, pitch, range | word rate sd, drift sd, drift rho, word pitch sd (%) |
-    # emphasis p, slow, pitch (%) | phrase-final slow | pauses after , ;: .!? (s), log sd
+    # emphasis p, slow, pitch (%) | phrase-final slow | pauses after , ;: .!? (s), log sd |
+    # phrase tempo contour (slope, curve) and passage slope, in log rate (see SpeechStyle):
+    # happy rushes to the end of its phrases and warms up; anger speeds through the middle of
+    # a phrase and hammers its ends, heating up; sadness slows and trails off; surprise
+    # lingers mid-phrase and calms down.
     "neutral": SpeechStyle(
-        165, 45, 45, 0.10, 0.07, 0.7, 6, 0.05, 0.85, 8, 0.9, 0.22, 0.32, 0.45, 0.25
+        165, 45, 45, 0.10, 0.07, 0.7, 6, 0.05, 0.85, 8, 0.9, 0.22, 0.32, 0.45, 0.25,
+        phrase_slope=0.06, passage_slope=0.02,
     ),
     "happy": SpeechStyle(
-        185, 62, 80, 0.17, 0.10, 0.6, 14, 0.15, 0.75, 20, 0.8, 0.15, 0.3, 0.35, 0.35
+        185, 62, 80, 0.17, 0.10, 0.6, 14, 0.15, 0.75, 20, 0.8, 0.15, 0.3, 0.35, 0.35,
+        phrase_slope=0.34, phrase_curve=-0.5, passage_slope=0.25,
     ),
-    "angry": SpeechStyle(205, 40, 70, 0.20, 0.08, 0.5, 12, 0.2, 0.7, 25, 1.0, 0.08, 0.25, 0.4, 0.4),
-    "sad": SpeechStyle(125, 30, 15, 0.14, 0.12, 0.8, 4, 0.05, 0.8, 5, 0.7, 0.5, 0.6, 0.9, 0.4),
+    "angry": SpeechStyle(
+        205, 40, 70, 0.20, 0.08, 0.5, 12, 0.2, 0.7, 25, 1.0, 0.08, 0.25, 0.4, 0.4,
+        phrase_slope=-0.04, phrase_curve=0.5, passage_slope=0.22,
+    ),
+    "sad": SpeechStyle(
+        125, 30, 15, 0.14, 0.12, 0.8, 4, 0.05, 0.8, 5, 0.7, 0.6, 0.65, 0.9, 0.35,
+        phrase_slope=-0.46, phrase_curve=0.32, passage_slope=0.04,
+    ),
     "surprised": SpeechStyle(
-        170, 72, 95, 0.22, 0.10, 0.5, 18, 0.2, 0.65, 35, 0.75, 0.35, 0.3, 0.6, 0.45
+        170, 72, 95, 0.22, 0.10, 0.5, 18, 0.2, 0.65, 35, 0.75, 0.35, 0.3, 0.6, 0.45,
+        phrase_slope=0.15, phrase_curve=-0.5, passage_slope=-0.23,
     ),
 }
+# fmt: on
 
 
 def speech_style(name: str) -> SpeechStyle:
@@ -337,13 +364,18 @@ def _render(text: str, style: SpeechStyle, rng: np.random.Generator | None, voic
         raise UsageError("the text to speak has no words")
     sr = engine().sample_rate
     takes, gaps, drift = [], [], 0.0
+    n_words, at_word = sum(len(p.split()) for p in phrases), 0
     for k, phrase in enumerate(phrases):
         n = len(phrase.split())
         rates, pitches = np.ones(n), np.zeros(n)
         if rng is not None:
+            phrase_rate = style.phrase_rate_sd * rng.standard_normal()
             for i in range(n):
                 drift = style.drift_rho * drift + style.drift_sd * rng.standard_normal()
-                log_rate = drift + style.word_rate_sd * rng.standard_normal()
+                log_rate = drift + style.word_rate_sd * rng.standard_normal() + phrase_rate
+                u = 2.0 * i / max(n - 1, 1) - 1.0  # -1 at a phrase's first word, 1 at its last
+                log_rate += 0.5 * style.phrase_slope * u + style.phrase_curve * (1 / 3 - u * u)
+                log_rate += style.passage_slope * ((at_word + i) / max(n_words - 1, 1) - 0.5)
                 pitches[i] = style.word_pitch_sd * rng.standard_normal()
                 if rng.random() < style.emphasis_p:
                     log_rate += np.log(style.emphasis_slow)
@@ -352,6 +384,7 @@ def _render(text: str, style: SpeechStyle, rng: np.random.Generator | None, voic
                     log_rate += np.log(style.final_slow)
                 rates[i] = np.exp(log_rate)  # a rate factor: > 1 is faster
             rates = np.clip(rates, 80 / style.rate_wpm, 450 / style.rate_wpm)
+        at_word += n
         takes.append(
             _render_phrase(
                 phrase,

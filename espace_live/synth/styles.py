@@ -9,6 +9,8 @@ offset):
   lips on closures;
 - brows rise (happy, surprised) or knit tighter (angry) on stressed syllables;
 - the teeth-showing upper-lip raise gives way on closures and rounding;
+- every word brings its own zero-mean gesture of the mouth corners, the lip spread and the
+  brows, drawn per style, so two styles differ word by word and not by a constant offset;
 - an expression intensity envelope (a seeded smooth random process per style) varies the whole
   expression over seconds.
 
@@ -80,12 +82,28 @@ class FaceStyle:
     smile_emph: float = 0.0  # extra smile on stressed syllables
     articulation: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # jaw width round prot
     word_shape: float = 1.2  # gamma shape of the per-word intensity (0: none)
+    corner_word: float = 0.0  # sd of the per-word mouth-corner gesture (smile scale)
+    width_word: float = 0.0  # sd of the per-word lip spread gesture
+    brow_word: float = 0.0  # sd of the per-word brow gesture (raise, knit or inner raise)
+    width_emph: float = 0.0  # lip spread on stressed syllables
+    jaw_base: float = 0.0  # jaw drop held throughout (the mouth hangs open)
+    smile_max: float = 0.0  # highest smile of a style that barely smiles (smile <= 0.5)
+    smile_min: float = -0.3  # deepest frown (corners down) the style reaches
     textures: tuple[float, ...] = (0.0,) * len(TEXTURES)
 
 
 # textures: blush, redness, pallor, furrows, nasolabial, forehead
 FACE_STYLES: dict[str, FaceStyle] = {
-    "neutral": FaceStyle(brow_raise=0.1, brow_emph=0.3, drift=0.15, word_shape=0.0),
+    "neutral": FaceStyle(
+        brow_raise=0.1,
+        brow_emph=0.3,
+        drift=0.15,
+        word_shape=0.0,
+        corner_word=0.45,
+        width_word=0.15,
+        smile_max=0.45,
+        brow_word=0.25,
+    ),
     "happy": FaceStyle(
         smile=1.2,
         smile_pause=0.7,
@@ -99,6 +117,9 @@ FACE_STYLES: dict[str, FaceStyle] = {
         press=0.5,
         drift=0.3,
         articulation=(1.0, 1.5, 0.7, 0.8),
+        corner_word=0.35,
+        width_word=0.15,
+        brow_word=0.25,
         textures=(1.0, 0.0, 0.0, 0.0, 0.5, 0.0),
     ),
     "angry": FaceStyle(
@@ -112,29 +133,49 @@ FACE_STYLES: dict[str, FaceStyle] = {
         press=1.0,
         drift=0.3,
         articulation=(1.0, 1.3, 1.15, 1.2),
+        corner_word=0.35,
+        width_word=0.15,
+        width_emph=0.3,
+        brow_word=0.3,
+        smile_min=-0.45,
         textures=(0.0, 1.0, 0.0, 1.0, 0.0, 0.0),
     ),
     "sad": FaceStyle(
-        smile=-0.45,
-        brow_inner_raise=0.8,
+        smile=-0.5,
+        smile_emph=-0.6,
+        brow_raise=0.1,
+        brow_emph=0.3,
+        brow_inner_raise=1.0,
         inner_emph=1.8,
-        eye_close=0.35,
-        jaw_range=0.65,
+        eye_close=0.55,
+        eye_emph=0.4,
+        jaw_range=0.5,
         press=0.5,
         drift=0.3,
         articulation=(1.0, 0.6, 0.6, 0.6),
+        word_shape=1.0,
+        corner_word=0.35,
+        width_word=0.2,
+        brow_word=0.25,
+        smile_min=-0.6,
         textures=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     ),
     "surprised": FaceStyle(
         smile=0.1,
-        brow_raise=0.9,
-        brow_emph=2.4,
-        eye_close=-0.45,
+        smile_max=0.5,
+        brow_raise=0.8,
+        brow_emph=2.6,
+        eye_close=-0.6,
         eye_emph=-0.8,
-        jaw_range=1.35,
+        jaw_range=1.5,
         press=0.5,
         drift=0.3,
         articulation=(1.0, 1.0, 1.25, 1.2),
+        corner_word=0.5,
+        width_word=0.2,
+        width_emph=0.4,
+        brow_word=0.3,
+        jaw_base=0.02,
         textures=(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
     ),
 }
@@ -194,6 +235,19 @@ def word_intensity(
     vals = rng.gamma(shape, 1.0 / shape, len(wt))
     mids = 0.5 * (wt[1:, 0] + wt[:-1, 1])
     return _smooth(np.minimum(vals, 2.0)[np.searchsorted(mids, t)], 0.1 * fps)
+
+
+def word_gesture(
+    word_times: np.ndarray, t: np.ndarray, rng: np.random.Generator, *, fps: float
+) -> np.ndarray:
+    """(T,) zero-mean gesture drawn per word from a unit normal, held through the word, eased
+    over ≈ 0.12 s (a face moves its mouth corners and lips word by word, not only per style)."""
+    wt = np.asarray(word_times, np.float64).reshape(-1, 2)
+    vals = np.clip(rng.standard_normal(len(wt)), -2.0, 2.0)
+    if len(wt) == 0:
+        return np.zeros(len(t))
+    mids = 0.5 * (wt[1:, 0] + wt[:-1, 1])
+    return _smooth(vals[np.searchsorted(mids, t)], 0.12 * fps)
 
 
 def speech_context(speech: Speech, t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -260,17 +314,30 @@ def style_tracks(
     rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
     # Expressions come and go: a bounded slow envelope around 1.
     e = np.clip(1.0 + 2.0 * st.drift * _envelope(t, rng), 0.3, 2.0)
-    if word_times is not None and len(word_times) and st.word_shape > 0:
-        fps = 1.0 / max(float(np.median(np.diff(t))), 1e-6) if len(t) > 1 else 30.0
-        e = e * word_intensity(word_times, t, rng, shape=st.word_shape, fps=fps)
+    fps = 1.0 / max(float(np.median(np.diff(t))), 1e-6) if len(t) > 1 else 30.0
+    words = np.zeros((0, 2)) if word_times is None else np.asarray(word_times, np.float64)
+    has_words = len(words) > 0
+    if has_words and st.word_shape > 0:
+        e = e * word_intensity(words, t, rng, shape=st.word_shape, fps=fps)
     e = np.clip(e, 0.2, 1.7)
     col = {n: speech_rig[:, i].astype(np.float64) for i, n in enumerate(speech_names)}
     jaw, width, rnd = col["jaw"], col["lip_width"], col["rounding"]
     prot, clo, llt = col["protrusion"], col["closure"], col["lower_lip_teeth"]
     jaw_range = st.jaw_range * st.articulation[0] * np.exp(0.3 * st.drift * _envelope(t, rng))
-    jaw_eff = jaw * jaw_range
+    # Word-by-word gestures of the mouth corners and the lip spread, each style its own draw:
+    # the difference between two styles then changes with every word, not only in level.
+    corner_g = np.zeros(len(t))
+    width_g = np.zeros(len(t))
+    brow_g = np.zeros(len(t))
+    if has_words:
+        corner_g = word_gesture(words, t, rng, fps=fps)
+        width_g = word_gesture(words, t, rng, fps=fps)
+        brow_g = word_gesture(words, t, rng, fps=fps)
+    stress = emphasis - emphasis.mean()
+    jaw_eff = jaw * jaw_range + st.jaw_base
     # Hyper- or hypo-articulation of the lips: the style scales their speech movements.
-    width = np.clip(0.5 + (width - 0.5) * st.articulation[1], 0.0, 1.0)
+    width = 0.5 + (width - 0.5) * st.articulation[1]
+    width = np.clip(width + st.width_word * width_g + st.width_emph * stress, 0.0, 1.0)
     rnd = np.clip(rnd * st.articulation[2], 0, 1)
     prot = np.clip(prot * st.articulation[3], 0, 1)
     narrowing = np.clip(1 - st.smile_round * np.clip(rnd + 0.5 * prot, 0, 1), 0, 1)
@@ -278,29 +345,40 @@ def style_tracks(
     relax = 1.0 - 0.35 * clo
     # Stress moves the corners around the style's level (up in joy, down in anger).
     smile = (
-        st.smile * e + st.smile_pause * between * e + st.smile_emph * (emphasis - emphasis.mean())
+        st.smile * e
+        + st.smile_pause * between * e
+        + st.smile_emph * stress
+        + st.corner_word * corner_g
     )
-    if st.smile > 0:
-        smile = smile * narrowing * relax
+    # (A frown gives way as the lips press together, too.)
+    smile = smile * relax * (narrowing if st.smile > 0 else 1.0)
     # The teeth show more as the mouth opens, and not on closures, f/v or rounding.
     opening = np.clip(jaw / 0.3, 0, 1)
     ulr = st.upper_lip_raise * opening * (1 - clo) * (1 - llt) * (1 - 0.6 * rnd)
     # Gestures on stressed syllables move around the style's level (brow flashes and knits).
-    stress = emphasis - emphasis.mean()
+    # The per-word brow gesture goes to the style's own brow action.
+    g_brow = st.brow_word * brow_g
     brow = st.brow_raise * e + st.brow_emph * stress
     furrow = st.brow_furrow * e + st.furrow_emph * stress
     inner = st.brow_inner_raise * e + st.inner_emph * stress
+    if st.brow_inner_raise > 0:
+        inner = inner + g_brow
+    elif st.brow_furrow > 0:
+        furrow = furrow + g_brow
+    else:
+        brow = brow + g_brow
     lid = st.eye_close * e + st.eye_emph * stress
     eye = np.clip(lid + blinks * (1 - lid), -0.8, 1.0)
     lower_lid = st.lower_lid * e
     press = clo * max(st.press, 0.5)
     # Keep every expression within what the face can do.
-    # A frowning style never smiles: stress deepens its corners, never lifts them past rest.
-    smile = np.clip(smile, -0.3, 2.4 if st.smile > 0 else 0.0)
+    # A frowning style never smiles (a neutral one barely): stress and word gestures deepen its
+    # corners and lift them no further than smile_max; the frown stays within smile_min.
+    smile = np.clip(smile, st.smile_min, 2.4 if st.smile > 0.5 else st.smile_max)
     ulr = np.clip(ulr, 0.0, 1.2)
     brow = np.clip(brow, -0.3, 1.2)
     furrow = np.clip(furrow, 0.0, 1.4)
-    inner = np.clip(inner, 0.0, 1.4)
+    inner = np.clip(inner, 0.0, 1.2)
     eye = np.clip(eye, -0.6, 1.0)
     lower_lid = np.clip(lower_lid, 0.0, 1.0)
     k = {c: np.zeros(len(t)) for c in CONTROLS}
