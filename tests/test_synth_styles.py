@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 
-import numpy as np
 import pytest
 
 pytest.importorskip("skimage")
@@ -12,23 +11,13 @@ pytest.importorskip("espeakng_loader")
 
 from espace_live.errors import UsageError
 from espace_live.synth import measure
-from espace_live.synth.clip import make_take
+from espace_live.synth.clip import make_take, take_style_tracks
 from espace_live.synth.rig import CONTROLS, load_rig
-from espace_live.synth.styles import PHOTO_SMILE, face_style, style_tracks
+from espace_live.synth.styles import PHOTO_SMILE, face_style
 
 
 def _tracks(take, style):
-    return style_tracks(
-        style,
-        take.speech_rig,
-        take.speech_names,
-        between=take.between,
-        emphasis=take.emphasis,
-        blinks=take.blinks,
-        t=take.times,
-        seed=take.seed,
-        word_times=np.array([(w[1], w[2]) for w in take.speech.words]).reshape(-1, 2),
-    )
+    return take_style_tracks(take, style)
 
 
 @pytest.fixture(scope="module")

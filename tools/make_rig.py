@@ -18,19 +18,10 @@ from skimage import data
 
 from espace_live.face import mesh
 from espace_live.face.landmarker import FaceLandmarker
+from espace_live.face.mesh import point_in_polygon
 
 OUT = Path(__file__).resolve().parents[1] / "espace_live" / "synth" / "data" / "astronaut_rig.npz"
 PAD = 256  # canvas padding around the photo, pixels on every side
-
-
-def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    x, y = points[:, 0:1], points[:, 1:2]
-    x0, y0 = poly[:, 0][None], poly[:, 1][None]
-    x1, y1 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
 
 
 def main() -> None:
@@ -73,7 +64,7 @@ def main() -> None:
         if i in lower_lip or (lm[i, 1] > mouth_y + 1.0 and abs(lm[i, 0] - centre[0]) < 0.9 * iod):
             opened[i, 1] += 0.15 * iod
     tri = Delaunay(opened).simplices.astype(np.int32)
-    tri = tri[~_inside(opened[tri].mean(axis=1), opened[inner])]
+    tri = tri[~point_in_polygon(opened[tri].mean(axis=1), opened[inner])]
     a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
     cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     tri = tri[np.abs(cross) > 1e-6]

@@ -69,21 +69,11 @@ def _render(result: dict[str, Any]) -> str:
 
 
 def _shapes(take: Any, style: str) -> np.ndarray:
+    from espace_live.synth.clip import take_style_tracks
     from espace_live.synth.rig import load_rig
-    from espace_live.synth.styles import style_tracks
 
     rig = load_rig()
-    c, _, _ = style_tracks(
-        style,
-        take.speech_rig,
-        take.speech_names,
-        between=take.between,
-        emphasis=take.emphasis,
-        blinks=take.blinks,
-        t=take.times,
-        seed=take.seed,
-        word_times=np.array([(w[1], w[2]) for w in take.speech.words]).reshape(-1, 2),
-    )
+    c, _, _ = take_style_tracks(take, style)
     rest = np.einsum("tk,knd->tnd", c, rig.bases[:, :468]) + rig.rest[:468]
     cam = take.plan.camera
     return np.einsum("tij,tnj->tni", cam[:, :, :2], rest) + cam[:, None, :, 2]

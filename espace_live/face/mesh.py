@@ -162,7 +162,7 @@ def compute_triangulation(shape: np.ndarray, *, mouth_gap: float = 0.08) -> np.n
     pts[lower, 1] += gap
     tri = Delaunay(pts).simplices.astype(np.int64)
     oval = pos["face_oval"]
-    tri = tri[_point_in_polygon(pts[tri].mean(axis=1), pts[oval])]
+    tri = tri[point_in_polygon(pts[tri].mean(axis=1), pts[oval])]
     # Counter-clockwise on screen (y down) means a negative cross product in image coordinates.
     a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
     cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
@@ -174,7 +174,7 @@ def compute_triangulation(shape: np.ndarray, *, mouth_gap: float = 0.08) -> np.n
     return tri[np.lexsort(tri.T[::-1])]
 
 
-def _point_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def point_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Even-odd rule: which of (N, 2) points lie inside the closed polygon (M, 2)."""
     x, y = points[:, 0:1], points[:, 1:2]
     x0, y0 = poly[:, 0][None], poly[:, 1][None]

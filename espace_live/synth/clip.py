@@ -107,6 +107,22 @@ def make_take(
     )
 
 
+def take_style_tracks(take: Take, style: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The style tracks of a take rendered in ``style`` (:func:`styles.style_tracks` of its
+    speech, pauses, emphasis, blinks and word timing)."""
+    return style_tracks(
+        style,
+        take.speech_rig,
+        take.speech_names,
+        between=take.between,
+        emphasis=take.emphasis,
+        blinks=take.blinks,
+        t=take.times,
+        seed=take.seed,
+        word_times=np.array([(w[1], w[2]) for w in take.speech.words]).reshape(-1, 2),
+    )
+
+
 def frames_for(take: Take, style: str) -> Iterator[tuple[np.ndarray, np.ndarray, bool, np.ndarray]]:
     """Render a take in ``style``.
 
@@ -120,17 +136,7 @@ def frames_for(take: Take, style: str) -> Iterator[tuple[np.ndarray, np.ndarray,
     style_rig : (len(STYLE_RIG_NAMES),) float32 ndarray
     """
     rig = load_rig()
-    controls, textures, srig = style_tracks(
-        style,
-        take.speech_rig,
-        take.speech_names,
-        between=take.between,
-        emphasis=take.emphasis,
-        blinks=take.blinks,
-        t=take.times,
-        seed=take.seed,
-        word_times=np.array([(w[1], w[2]) for w in take.speech.words]).reshape(-1, 2),
-    )
+    controls, textures, srig = take_style_tracks(take, style)
     ren = Renderer(rig, size=take.size, noise_sigma=take.noise_sigma, seed=take.seed)
     plan = take.plan
     for i in range(take.n_frames):
