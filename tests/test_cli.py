@@ -173,6 +173,7 @@ def test_mpegts_over_udp_is_received_whole(media: Path, cli_env: dict[str, str])
         ),
         (["--passthrough", "{media}/clip.mp4", "-o", "x.y4m"], 2, "cannot carry"),
         (["--passthrough", "srt://127.0.0.1:9", "-o", "null"], 1, "srt"),
+        (["--passthrough", "camera:9", "-o", "null"], 1, "no camera at camera:9"),
     ],
 )
 def test_bad_input_gives_one_line_and_exit_code(

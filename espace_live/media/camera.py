@@ -144,8 +144,15 @@ class OpenCVCamera(Source):
 
     def __init__(self, request: CameraRequest) -> None:
         import cv2
+        import cv2.utils.logging as cv_logging
 
-        cap = cv2.VideoCapture(request.index)
+        # OpenCV logs each backend it tries to stderr; our own error says it in one line.
+        previous = cv_logging.getLogLevel()
+        cv_logging.setLogLevel(cv_logging.LOG_LEVEL_ERROR)
+        try:
+            cap = cv2.VideoCapture(request.index)
+        finally:
+            cv_logging.setLogLevel(previous)
         if not cap.isOpened():
             cap.release()
             raise DeviceError("cannot open device")
