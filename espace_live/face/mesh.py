@@ -90,10 +90,12 @@ NONRIGID_WEIGHT = 0.0
 
 
 def pose_weights() -> np.ndarray:
-    """(n,) float64 weights of the subset's points in the pose (similarity) fit."""
-    w = np.full(len(SUBSET), NONRIGID_WEIGHT)
-    w[np.isin(SUBSET, RIGID_468)] = 1.0
-    return w
+    """(n,) float64 weights of the subset's points in the pose (similarity) fit (read-only)."""
+    return _POSE_WEIGHTS
+
+
+_POSE_WEIGHTS = np.where(np.isin(SUBSET, RIGID_468), 1.0, NONRIGID_WEIGHT)
+_POSE_WEIGHTS.setflags(write=False)
 
 
 _DATA = Path(__file__).with_name("mesh_triangles.npz")
