@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 
 COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127))
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+           (0, 0, 128), (128, 0, 0))
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -74,7 +75,7 @@ def plot(
             label = f"1e{t:g}" if logy else f"{t:g}"
             cv2.putText(img, label, (4, py + 4), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     for i, (label, x, y) in enumerate(series):
-        colour = COLOURS[i % len(COLOURS)][::-1]
+        colour = COLOURS[i % len(COLOURS)]  # RGB: the image is RGB until encoding
         yv = np.log10(np.clip(np.asarray(y, float), 1e-12, None)) if logy else np.asarray(y, float)
         pts = to_px(np.asarray(x, float), yv)
         pts = pts[np.isfinite(pts).all(axis=1)]
