@@ -21,7 +21,7 @@ import math
 import os
 import zipfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -375,23 +375,7 @@ def write_model_folder(
 
 
 def _with_bases(app: AppearanceModel, ps: np.ndarray, pg: np.ndarray) -> AppearanceModel:
-    return AppearanceModel(
-        subset=app.subset,
-        triangles=app.triangles,
-        ref_shape=app.ref_shape,
-        ref_size=app.ref_size,
-        x0=app.x0,
-        Ps=ps,
-        shape_var=app.shape_var,
-        g0=app.g0,
-        Pg=pg,
-        tex_var=app.tex_var,
-        ws=app.ws,
-        wg=app.wg,
-        shape_explained=app.shape_explained,
-        texture_explained=app.texture_explained,
-        n_frames=app.n_frames,
-    )
+    return replace(app, Ps=ps, Pg=pg)
 
 
 # --------------------------------------------------------------------------------------------
