@@ -206,7 +206,10 @@ class Restyler:
             # y by the appearance model's own normalisation (pose from the rigid points, gain-
             # normalised texture): the codes the bilinear model was trained on.
             app = self.model.appearance
-            tex = sample_texture(app.sampler, frame.image, fit.points, out=self._tex)
+            # The tracker sampled this texture at these points already (same reference frame).
+            tex = fit.texture if fit.texture is not None else sample_texture(
+                app.sampler, frame.image, fit.points, out=self._tex
+            )
             entry.y = encode(app, fit.points, tex)
             entry.gain = float(texture_gain(app, tex))
             entry.pose = normalise(app, fit.points)[1]

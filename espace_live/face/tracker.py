@@ -486,6 +486,9 @@ class Fit:
     iterations: int
     converged: bool
     history: tuple[float, ...] = field(default=(), repr=False)
+    #: (P, 3) float32 RGB texture sampled at ``points``: the tracker's buffer, valid until its
+    #: next call (copy it to keep it).
+    texture: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 class EigenTracker:
@@ -834,4 +837,5 @@ class EigenTracker:
             iterations=it,
             converged=converged,
             history=history,
+            texture=tex,
         )
