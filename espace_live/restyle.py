@@ -31,7 +31,7 @@ import numpy as np
 
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.errors import UsageError
-from espace_live.face.landmarker import Face, FaceLandmarker
+from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
 from espace_live.face.tracker import EigenTracker, Fit
 from espace_live.face.warp import sample_texture
 from espace_live.learn.appearance import delta_to_shape_texture, encode, normalise, texture_gain
@@ -277,10 +277,8 @@ class Restyler:
 
     def _follow(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """The tracked face in this frame: the one nearest where it was; lost if it fits badly."""
-        from espace_live.face.landmarker import _iou
-
         boxes = np.array([f.box for f in faces]).reshape(-1, 4)
-        overlap = _iou(self._face_box, boxes)
+        overlap = box_iou(self._face_box, boxes)
         face = faces[int(np.argmax(overlap))]
         if float(overlap.max()) < 0.2:
             self._lose()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.spatial import Delaunay
 
@@ -203,8 +204,6 @@ class Synthesizer:
         if after <= before + 1.0 or len(self.mesh.mouth_triangles) == 0:
             return
         stretch = 1.0 - before / after  # 0: unchanged … 1: opened from shut
-        import cv2
-
         inner = dst[mesh.REGION_POSITIONS["inner_lips"]]
         x0, y0, x1, y1 = box
         poly = np.round((inner - (x0, y0)) * 16).astype(np.int32)

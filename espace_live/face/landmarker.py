@@ -185,7 +185,8 @@ def decode_detections(
     return boxes.astype(np.float32), keypoints.astype(np.float32), scores[keep].astype(np.float32)
 
 
-def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU of one (4,) x0, y0, x1, y1 box with each of (N, 4) boxes: (N,) ndarray."""
     x0 = np.maximum(box[0], boxes[:, 0])
     y0 = np.maximum(box[1], boxes[:, 1])
     x1 = np.minimum(box[2], boxes[:, 2])
@@ -221,7 +222,7 @@ def weighted_nms(
     out_b, out_k, out_s = [], [], []
     while order.size:
         top = order[0]
-        sim = _iou(boxes[top], boxes[order])
+        sim = box_iou(boxes[top], boxes[order])
         cand = order[sim > iou]
         if cand.size == 0:  # a degenerate box overlaps nothing, not even itself
             cand = order[:1]
@@ -697,7 +698,7 @@ class FaceLandmarker:
 
 def _overlap(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """IoU of one box with many, or 1 where either box holds the other's centre."""
-    iou = _iou(box, boxes)
+    iou = box_iou(box, boxes)
     c = (box[:2] + box[2:]) / 2
     cs = (boxes[:, :2] + boxes[:, 2:]) / 2
     inside = np.all((cs >= box[:2]) & (cs <= box[2:]), axis=1) | np.all(
@@ -723,7 +724,7 @@ def _dedupe(faces: list[Face]) -> list[Face]:
     kept: list[Face] = []
     for f in _largest_first(faces, len(faces)):
         boxes = np.array([k.box for k in kept]).reshape(-1, 4)
-        if not kept or float(_iou(f.box, boxes).max()) <= 0.5:
+        if not kept or float(box_iou(f.box, boxes).max()) <= 0.5:
             kept.append(f)
     return kept
 
