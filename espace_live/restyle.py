@@ -42,13 +42,18 @@ from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_me
 STRANGER_MESSAGE = ("this model was trained on another face: record your own takes "
                     "(see README, 'Train on your own face')")
 
-#: Frames after an acquisition over which the fit residual decides "this person or not".
-VERIFY_FRAMES = 5
+#: A new face is this person from its first frame that fits within the model's threshold, and a
+#: stranger when none of its first this many frames does (a re-entering face fits badly for a
+#: few frames while its landmarks settle; a stranger fits badly throughout).
+VERIFY_FRAMES = 8
 #: Frames over which the effect fades back in after a re-acquired track.
 FADE_FRAMES = 5
-#: A tracked frame whose residual exceeds this many times the acquisition's (and most of the
-#: person threshold) is a lost track.
-LOST_FACTOR = 2.5
+#: A tracked frame whose residual exceeds this many times the track's recent median is a lost
+#: track (a hand over the mouth): measured on the synthetic actor, the residual is 5.5 median and
+#: 9.3 p99 while the face is clear, 15–17 while a hand covers the mouth.
+LOST_FACTOR = 2.0
+#: Frames of recent residuals the lost-track test compares with.
+RESIDUAL_HISTORY = 30
 #: While the face in view is a stranger, the detector looks again every this many frames.
 STRANGER_RECHECK = 30
 
@@ -162,7 +167,6 @@ class Restyler:
             raise UsageError(f"baseline must be None or 'constant', got {baseline!r}")
         self.baseline = baseline
         self._face_box = np.zeros(4, np.float32)
-        self._verified_at_acquire = True
         self.target = parse_mix(style, self.styles)
         self.auto = source_style == "auto"
         self.source = None if self.auto else parse_mix(source_style, self.styles)
@@ -183,6 +187,11 @@ class Restyler:
         self._state = "search"
         self._verify: list[float] = []
         self._acquired_residual = 0.0
+        self._recent: collections.deque[float] = collections.deque(maxlen=RESIDUAL_HISTORY)
+        training = m.manifest.get("training", {})
+        self._typical_residual = float(
+            training.get("tracker_residual_median", m.residual_threshold / 6.0)
+        )
         self._since_acquire = 0
         self._warned = False
         self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
@@ -198,9 +207,8 @@ class Restyler:
         t0 = time.perf_counter()
         fit = self._track(frame.image)
         self.stats.track_s.append(time.perf_counter() - t0)
-        # Nothing changes while a new face is being checked; then the effect fades in.
-        shown = self._since_acquire - (VERIFY_FRAMES if self._verified_at_acquire else 0)
-        fade = min(1.0, max(shown, 0) / FADE_FRAMES) if fit is not None else 0.0
+        # Nothing changes while a new face is being checked; once it is, the effect fades in.
+        fade = min(1.0, self._since_acquire / FADE_FRAMES) if fit is not None else 0.0
         entry = _Entry(frame, fit, fade)
         if fit is not None and fade > 0:
             # y by the appearance model's own normalisation (pose from the rigid points, gain-
@@ -261,6 +269,9 @@ class Restyler:
 
     def _acquire(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """A face (re)appeared: take the one the model fits best, and start checking it."""
+        faces = [f for f in faces if _whole(f, image)]
+        if not faces:
+            return None  # only faces cut by the frame's edge: wait until one is in view
         fits = [(self._measure(image, f), f) for f in faces[:3]]
         best, face = min(fits, key=lambda fv: fv[0].residual)
         if not np.isfinite(best.residual):
@@ -269,11 +280,13 @@ class Restyler:
         self._state = "verify"
         self._verify = [best.residual]
         self._acquired_residual = best.residual
+        self._recent.clear()
+        self._recent.append(best.residual)
         self._since_acquire = 0
-        self._verified_at_acquire = True
         self._face_box = face.box
         self._estimator.reset()
-        return best
+        self._decide_person()
+        return best if self._state == "track" else None
 
     def _follow(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """The tracked face in this frame: the one nearest where it was; lost if it fits badly."""
@@ -284,20 +297,25 @@ class Restyler:
             self._lose()
             return self._acquire(image, faces)
         self._face_box = face.box
+        if not _whole(face, image):
+            # Part of the face is out of the frame: neither judge it nor restyle it.
+            self._since_acquire = 0
+            return None
         fit = self._measure(image, face)
-        lost_at = max(self._acquired_residual * LOST_FACTOR, 0.75 * self.model.residual_threshold)
+        # Against the track's recent level, but never below the person's own level in training:
+        # a track acquired on a half-visible face must not make its clear frames look lost.
+        lost_at = LOST_FACTOR * max(float(np.median(self._recent)), self._typical_residual)
         if not np.isfinite(fit.residual) or fit.residual > lost_at:
             # A hand over the mouth: cut to the original until the face fits again, then fade in
             # (the person was checked already).
             self._since_acquire = 0
-            self._verified_at_acquire = False
             return None
+        self._recent.append(fit.residual)
         if self._state == "verify":
             self._verify.append(fit.residual)
-            if len(self._verify) >= VERIFY_FRAMES:
-                self._decide_person()
-                if self._state == "stranger":
-                    return None
+            self._decide_person()
+            if self._state != "track":
+                return None  # not yet known to be this person: leave the frame alone
         return fit
 
     def _refine(self, image: np.ndarray, fit: Fit) -> Fit:
@@ -307,8 +325,10 @@ class Restyler:
         return refined if refined.residual < fit.residual else fit
 
     def _decide_person(self) -> None:
-        residual = float(np.median(self._verify))
+        residual = float(np.min(self._verify))
         if residual > self.model.residual_threshold:
+            if len(self._verify) < VERIFY_FRAMES:
+                return  # not yet: keep looking
             self._state = "stranger"
             self._since_acquire = 0
             self.stats.stranger = True
@@ -317,6 +337,7 @@ class Restyler:
                 self._warn(STRANGER_MESSAGE)
         else:
             self._state = "track"
+            self._since_acquire = 0  # the effect fades in from here
             self._acquired_residual = max(residual, 1e-3)
 
     def _lose(self) -> None:
@@ -389,3 +410,11 @@ class Restyler:
         dg = dg * np.float32(self.texture_strength / entry.gain)
         out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade)
         return out
+
+
+def _whole(face: Face, image: np.ndarray) -> bool:
+    """Whether the face's landmarks lie inside the frame (a 2-px margin)."""
+    h, w = image.shape[:2]
+    lo = face.landmarks.min(axis=0)
+    hi = face.landmarks.max(axis=0)
+    return bool(lo[0] >= 2 and lo[1] >= 2 and hi[0] <= w - 3 and hi[1] <= h - 3)

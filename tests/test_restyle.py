@@ -116,3 +116,48 @@ def test_bad_options(model: Any) -> None:
         Restyler(model, lookahead=3)
     with pytest.raises(UsageError):
         Restyler(model, strength=-1)
+
+
+def _scenario(model: Any, tmp: Path, scenario: str) -> tuple[list[Frame], list[Frame], Any]:
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+
+    path = tmp / f"{scenario}.mp4"
+    if not path.exists():
+        render_clip(path, style="happy", passage="piper", seed=4, scenario=scenario)
+    frames = [Frame(img, i, None, i) for i, img in enumerate(decode_frames(path))]
+    out = _run(Restyler(model, style="neutral", source_style="happy", warn=lambda _m: None),
+               frames)
+    return frames, out, np.load(path.with_suffix(".npz"))
+
+
+@pytest.mark.parametrize("scenario", ["leave-return", "occlude"])
+def test_the_effect_is_cut_while_the_face_is_hidden_and_fades_back_in(
+    model: Any, tmp_path_factory: pytest.TempPathFactory, scenario: str
+) -> None:
+    frames, out, side = _scenario(model, tmp_path_factory.mktemp(scenario), scenario)
+    assert len(out) == len(frames)
+    visible = side["visible"]
+    changed = np.array([not np.array_equal(o.image, f.image) for o, f in zip(out, frames,
+                                                                             strict=True)])
+    assert (changed & ~visible).sum() <= 2  # at most the frames where the hand comes in
+    rises = np.flatnonzero(np.diff(visible.astype(int)) == 1) + 1
+    assert len(rises) >= 1
+    for start in rises:
+        after = np.flatnonzero(changed[start:])
+        assert after.size and after[0] <= 5, (scenario, start, after[:3])
+
+
+def test_with_two_faces_the_other_person_is_untouched(
+    model: Any, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    frames, out, side = _scenario(model, tmp_path_factory.mktemp("two"), "two-faces")
+    actor = side["landmarks"]
+    restyled = 0
+    for i, (o, f) in enumerate(zip(out, frames, strict=True)):
+        mask = np.zeros(f.image.shape[:2], np.uint8)
+        cv2.fillConvexPoly(mask, cv2.convexHull(actor[i].astype(np.float32)).astype(np.int32), 1)
+        near_actor = cv2.dilate(mask, np.ones((61, 61), np.uint8)) > 0
+        assert np.array_equal(o.image[~near_actor], f.image[~near_actor]), i
+        restyled += int(not np.array_equal(o.image, f.image))
+    assert restyled > len(frames) // 2  # the actor, not the cameraman, was restyled
