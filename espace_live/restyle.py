@@ -34,7 +34,12 @@ from espace_live.errors import UsageError
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
 from espace_live.face.tracker import EigenTracker, Fit
 from espace_live.face.warp import sample_texture
-from espace_live.learn.appearance import delta_to_shape_texture, encode, normalise, texture_gain
+from espace_live.learn.appearance import (
+    delta_to_shape_texture,
+    encode_normalised,
+    normalise,
+    texture_gain,
+)
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
@@ -186,7 +191,6 @@ class Restyler:
         self._synthesis_mesh: SynthesisMesh | None = None
         self._state = "search"
         self._verify: list[float] = []
-        self._acquired_residual = 0.0
         self._recent: collections.deque[float] = collections.deque(maxlen=RESIDUAL_HISTORY)
         training = m.manifest.get("training", {})
         self._typical_residual = float(
@@ -218,9 +222,9 @@ class Restyler:
             tex = fit.texture if fit.texture is not None else sample_texture(
                 app.sampler, frame.image, fit.points, out=self._tex
             )
-            entry.y = encode(app, fit.points, tex)
+            x, entry.pose = normalise(app, fit.points)
+            entry.y = encode_normalised(app, x, tex)
             entry.gain = float(texture_gain(app, tex))
-            entry.pose = normalise(app, fit.points)[1]
         self._entries.append(entry)
         out = []
         while len(self._entries) > self.lookahead:
@@ -279,7 +283,6 @@ class Restyler:
         self.stats.restarts += 1
         self._state = "verify"
         self._verify = [best.residual]
-        self._acquired_residual = best.residual
         self._recent.clear()
         self._recent.append(best.residual)
         self._since_acquire = 0
@@ -338,7 +341,6 @@ class Restyler:
         else:
             self._state = "track"
             self._since_acquire = 0  # the effect fades in from here
-            self._acquired_residual = max(residual, 1e-3)
 
     def _lose(self) -> None:
         self._state = "search" if self._state != "stranger" else "stranger"

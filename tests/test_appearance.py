@@ -15,7 +15,12 @@ from skimage import data as skdata
 
 from espace_live.errors import InputError, UsageError
 from espace_live.face import mesh
-from espace_live.face.geometry import apply_similarity, similarity_matrix, umeyama
+from espace_live.face.geometry import (
+    apply_similarity,
+    similarity_basis,
+    similarity_matrix,
+    umeyama,
+)
 from espace_live.face.warp import build_sampler, sample_texture
 from espace_live.learn import appearance as A
 
@@ -26,18 +31,7 @@ TEX_SD = np.array([[20.0, 8.0, 3.0], [15.0, 6.0, 2.0], [10.0, 5.0, 1.0]])  # per
 
 
 def _similarity_complement(points: np.ndarray) -> np.ndarray:
-    p = points.astype(np.float64)
-    n = len(p)
-    e = np.stack(
-        [
-            p.ravel(),
-            np.stack([-p[:, 1], p[:, 0]], 1).ravel(),
-            np.tile([1.0, 0], n),
-            np.tile([0, 1.0], n),
-        ],
-        axis=1,
-    )
-    q, _ = np.linalg.qr(e, mode="complete")
+    q, _ = np.linalg.qr(similarity_basis(points)[0], mode="complete")
     return q[:, 4:]
 
 
@@ -117,7 +111,7 @@ def test_shape_modes_span_the_true_modes(synthetic: dict) -> None:
     true /= np.linalg.norm(true, axis=0)
     # The pose comes from the points expressions barely move, so a mode may carry a little of a
     # similarity with it: the true modes lie in the span of Ps and the four similarities.
-    span, _ = np.linalg.qr(np.hstack([model.Ps.astype(np.float64), A._similarity_basis(model.x0)]))
+    span, _ = np.linalg.qr(np.hstack([model.Ps.astype(np.float64), similarity_basis(model.x0)[0]]))
     leftover = np.linalg.norm(true - span @ (span.T @ true), axis=0)
     assert leftover.max() < 0.02
     scale2 = np.linalg.det(rot)
@@ -132,7 +126,7 @@ def test_bases_are_orthonormal_and_free_of_similarities(synthetic: dict) -> None
         assert np.abs(model.Pg[c].T @ model.Pg[c] - np.eye(model.Kg)).max() < 1e-5
     # Normalised shapes have no similarity left in the pose fit's own (weighted) sense: the
     # modes are orthogonal to the similarity directions under the pose weights.
-    sim = A._similarity_basis(model.x0)
+    sim = similarity_basis(model.x0)[0]
     w = np.repeat(mesh.pose_weights(), 2)
     assert np.abs(sim.T @ (w[:, None] * model.Ps)).max() < 2e-3
     np.testing.assert_array_equal(model.x0, model.ref_shape.ravel())

@@ -165,8 +165,7 @@ def synthetic_face(
     from skimage import data
 
     from espace_live.face import mesh
-    from espace_live.face.geometry import apply_similarity, similarity_matrix
-    from espace_live.face.tracker import _similarity_basis
+    from espace_live.face.geometry import apply_similarity, similarity_basis, similarity_matrix
     from espace_live.face.warp import build_sampler, sample_texture
 
     photo = np.ascontiguousarray(data.astronaut())
@@ -178,7 +177,7 @@ def synthetic_face(
     tris = mesh.triangles().astype(np.int32)
 
     fields = _shape_fields(x0).reshape(4, -1).T  # (2n, 4)
-    sim, _ = _similarity_basis(x0)
+    sim, _ = similarity_basis(x0)
     fields -= sim @ (sim.T @ fields)
     ps, _ = np.linalg.qr(fields)
     shape_sd = np.array([20.0, 14.0, 10.0, 10.0]) * scale

@@ -25,6 +25,7 @@ __all__ = [
     "invert_similarity",
     "procrustes",
     "rotation_matrix",
+    "similarity_basis",
     "similarity_matrix",
     "similarity_params",
     "umeyama",
@@ -172,6 +173,32 @@ def compose_similarity(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     out[:, :2] = o[:, :2] @ i[:, :2]
     out[:, 2] = o[:, :2] @ i[:, 2] + o[:, 2]
     return out
+
+
+def similarity_basis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The infinitesimal similarities of a shape: scale, rotation, x and y shift.
+
+    Parameters
+    ----------
+    points : (n, 2) ndarray of x, y
+
+    Returns
+    -------
+    q : (2n, 4) float64 ndarray
+        Orthonormal basis, in the flattened x0, y0, x1, y1, … order.
+    coef : (4, 4) float64 ndarray
+        Maps coordinates in ``q`` to (a, b, tx, ty) of ``[[1 + a, −b], [b, 1 + a]]`` and the shift:
+        ``B·(coef @ c) = q @ c`` for the raw directions B.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    n = len(p)
+    b = np.zeros((2 * n, 4))
+    b[0::2, 0], b[1::2, 0] = p[:, 0], p[:, 1]
+    b[0::2, 1], b[1::2, 1] = -p[:, 1], p[:, 0]
+    b[0::2, 2] = 1.0
+    b[1::2, 3] = 1.0
+    q, r = np.linalg.qr(b)
+    return np.ascontiguousarray(q), np.linalg.inv(r)
 
 
 def generalized_procrustes(

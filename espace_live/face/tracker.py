@@ -196,19 +196,6 @@ def _orthonormal_columns(a: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
     return np.ascontiguousarray(u[:, keep])
 
 
-def _similarity_basis(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """S* (2n, 4) orthonormal and the (4, 4) map from its coordinates to (a, b, tx, ty)."""
-    n = len(x0)
-    b = np.zeros((2 * n, 4))
-    b[0::2, 0], b[1::2, 0] = x0[:, 0], x0[:, 1]
-    b[0::2, 1], b[1::2, 1] = -x0[:, 1], x0[:, 0]
-    b[0::2, 2] = 1.0
-    b[1::2, 3] = 1.0
-    q, r = np.linalg.qr(b)
-    # B = S*·R, so S*·q = B·(R⁻¹ q).
-    return np.ascontiguousarray(q), np.linalg.inv(r)
-
-
 def _vertex_triangles(tris: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(tris.ravel(), kind="stable")
     idx = (order // 3).astype(np.int64)
@@ -366,7 +353,7 @@ def build_tracker_model(
     gw = np.asarray(GREY_WEIGHTS, dtype=np.float64)
     template = (g0.astype(np.float64) @ gw).astype(np.float64)
 
-    sim, sim_coef = _similarity_basis(x0)
+    sim, sim_coef = geometry.similarity_basis(x0)
     # The fit needs shape modes apart from the similarities. An appearance model whose pose comes
     # from a subset of points (the trainer's rigid points) has modes that carry a little
     # similarity; removing it changes no reachable shape, since the similarities are fitted too.

@@ -286,25 +286,6 @@ def reference_frame(
     return ref.astype(np.float32), (int(far[0]), int(far[1]))
 
 
-def _similarity_basis(x0: np.ndarray) -> np.ndarray:
-    """Orthonormal (2n, 4) basis of x0's infinitesimal similarities (scale, rotation, shifts)."""
-    p = x0.reshape(-1, 2).astype(np.float64)
-    n = len(p)
-    scale = p.ravel()
-    rot = np.stack([-p[:, 1], p[:, 0]], axis=1).ravel()
-    tx = np.tile([1.0, 0.0], n)
-    ty = np.tile([0.0, 1.0], n)
-    q, _ = np.linalg.qr(np.stack([scale, rot, tx, ty], axis=1))
-    return q
-
-
-def _similarity_complement(x0: np.ndarray) -> np.ndarray:
-    """Orthonormal (2n, 2n − 4) basis of the shape changes orthogonal to x0's similarities."""
-    e = _similarity_basis(x0)
-    q, _ = np.linalg.qr(e, mode="complete")
-    return q[:, 4:]
-
-
 # --------------------------------------------------------------------------------------------
 # PCA
 
