@@ -11,10 +11,19 @@ The Python API (DESIGN §3.4)::
 
 from __future__ import annotations
 
-from typing import Any
+import os as _os
 
-from espace_live.errors import EspaceError
-from espace_live.media.frames import Frame
+# OpenBLAS's worker threads spin while they wait: beside our decode and encode threads and the
+# numba kernels on two cores they made small linear algebra up to 30× slower (an 8035×50 SVD of
+# the tracker's set-up: 40 ms on one thread, 0.2–1.2 s on two while the machine was busy). The
+# per-frame products are small, so one thread loses nothing. A user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
+
+from typing import Any  # noqa: E402
+
+from espace_live.errors import EspaceError  # noqa: E402
+from espace_live.media.frames import Frame  # noqa: E402
 
 __all__ = ["EspaceError", "Frame", "Restyler", "load_model"]
 __version__ = "0.1.0"

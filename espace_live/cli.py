@@ -219,7 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     budget = bench.add_mutually_exclusive_group()
     budget.add_argument("--quick", action="store_const", const="quick", dest="budget")
     budget.add_argument("--long", action="store_const", const="long", dest="budget")
-    bench.add_argument("--json", metavar="OUT")
+    bench.add_argument("--json", metavar="OUT",
+                       help="the JSON results, merged with earlier runs' (default: beside "
+                            "the report, docs/benchmarks.json)")
+    bench.add_argument("--readme", metavar="PATH",
+                       help="whose headline table to regenerate from the JSON (default: "
+                            "README.md in the report's parent folder's parent; skipped when "
+                            "it has no headline markers)")
     bench.add_argument(
         "--report",
         default="docs/benchmarks.md",

@@ -18,12 +18,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
-import numpy as np
-
 from espace_live.errors import EspaceError
 from espace_live.media.frames import Frame
 from espace_live.media.sink import Sink
 from espace_live.media.source import AudioPacket, Source
+from espace_live.samples import Samples
 
 DropPolicy = Literal["never", "oldest"]
 Item = Frame | AudioPacket
@@ -105,7 +104,8 @@ class BoundedQueue:
 
 @dataclass
 class PipelineStats:
-    """What a run measured. Times are seconds; per-frame lists are in output order."""
+    """What a run measured. Times are seconds; per-frame records (the most recent 65,536
+    frames) are in output order."""
 
     frames_in: int = 0
     frames_out: int = 0
@@ -114,10 +114,10 @@ class PipelineStats:
     started: float = field(default_factory=time.perf_counter)
     finished: float = 0.0
     first_output: float | None = None
-    decode_s: list[float] = field(default_factory=list)
-    stage_s: list[float] = field(default_factory=list)
-    encode_s: list[float] = field(default_factory=list)
-    latency_s: list[float] = field(default_factory=list)
+    decode_s: Samples = field(default_factory=Samples)
+    stage_s: Samples = field(default_factory=Samples)
+    encode_s: Samples = field(default_factory=Samples)
+    latency_s: Samples = field(default_factory=Samples)
     interrupted: bool = False
 
     @property
@@ -131,8 +131,8 @@ class PipelineStats:
     def summary(self) -> dict[str, float]:
         """Medians and p99s (milliseconds) of the per-frame figures, plus totals."""
 
-        def pct(values: list[float], q: float) -> float:
-            return float(np.percentile(values, q) * 1000) if values else float("nan")
+        def pct(values: Samples, q: float) -> float:
+            return values.percentile_ms(q)
 
         return {
             "frames_in": self.frames_in,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from espace_live.bench import registry, report
@@ -47,3 +48,39 @@ def test_bench_io_writes_its_figures(tmp_path: Path) -> None:
 
 def test_unknown_benchmark_is_a_usage_error() -> None:
     assert main(["bench", "no-such-bench"]) == 2
+
+
+def _entry(result: dict, date: str = "2026-12-12") -> dict:
+    return {"result": result, "date": date, "budget": "full"}
+
+
+def test_headline_table_comes_from_the_json_and_skips_what_did_not_run(tmp_path: Path) -> None:
+    from espace_live.bench import headline
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{headline.BEGIN}\nold\n{headline.END}\n\nrest\n")
+    results = {
+        "restyle": _entry({"mean": {"given": 0.5, "auto": 0.6, "constant": 0.9,
+                                    "absolute": 1.2}, "auto_accuracy": 0.97}),
+        "pipeline": _entry({"sizes": {"1280x720": {"file_restyle_fps": 33.0,
+                                                    "file_pass_fps": 44.0,
+                                                    "file_ratio": 0.75}}}),
+    }
+    assert headline.update_readme(readme, results)
+    text = readme.read_text()
+    assert "old" not in text and text.endswith("rest\n")
+    assert "| 0.500 |" in text and "constant offset 0.900" in text and "97 %" in text
+    assert "33 fps (0.75×)" in text and "`--passthrough` 44 fps" in text
+    assert "training time" not in text  # the train benchmark did not run
+    assert not headline.update_readme(tmp_path / "missing.md", results)
+
+
+def test_loop_source_has_continuous_timestamps(tmp_path: Path) -> None:
+    from espace_live.bench.bench_long import LoopSource
+    from espace_live.media.testclip import write_test_clip
+
+    clip = write_test_clip(tmp_path / "c.mp4", frames=5, size=(64, 48), audio=False)
+    frames = list(LoopSource(clip, frames=12))
+    assert [f.index for f in frames] == list(range(12))
+    times = np.array([float(f.pts * f.time_base) for f in frames])
+    assert np.allclose(np.diff(times), 1 / 30, atol=1e-3)

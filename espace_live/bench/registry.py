@@ -28,6 +28,7 @@ class Benchmark:
     fn: Callable[[Budget], dict[str, Any]]
     summary: str
     render: Callable[[dict[str, Any]], str] | None = None
+    plots: Callable[[dict[str, Any]], dict[str, bytes]] | None = None
 
 
 _REGISTRY: dict[str, Benchmark] = {}
@@ -38,6 +39,7 @@ def register(
     *,
     summary: str,
     render: Callable[[dict[str, Any]], str] | None = None,
+    plots: Callable[[dict[str, Any]], dict[str, bytes]] | None = None,
 ) -> Callable[[Callable[[Budget], dict[str, Any]]], Callable[[Budget], dict[str, Any]]]:
     """Register ``fn(budget) -> dict`` under ``name``.
 
@@ -50,12 +52,15 @@ def register(
     render : callable, optional
         ``render(result) -> str`` giving the Markdown body of the benchmark's report section.
         The default is a two-column table of the result's scalar figures.
+    plots : callable, optional
+        ``plots(result) -> {file name: PNG bytes}``; the report writes them into a ``bench/``
+        folder beside itself, where ``render``'s Markdown may link them (``bench/NAME.png``).
     """
 
     def deco(fn: Callable[[Budget], dict[str, Any]]) -> Callable[[Budget], dict[str, Any]]:
         if name in _REGISTRY and _REGISTRY[name].fn is not fn:
             raise ValueError(f"benchmark {name!r} is registered twice")
-        _REGISTRY[name] = Benchmark(name, fn, summary, render)
+        _REGISTRY[name] = Benchmark(name, fn, summary, render, plots)
         return fn
 
     return deco

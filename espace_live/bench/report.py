@@ -79,14 +79,31 @@ def update_report(path: Path, sections: dict[str, str]) -> None:
     path.write_text(text)
 
 
-def write_json(path: Path, results: dict[str, Any]) -> None:
-    """Write the results as JSON (merged into an existing file's other benchmarks)."""
-    existing: dict[str, Any] = {}
-    if path.exists():
-        try:
-            existing = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            existing = {}
-    existing.update(results)
+def write_plots(bench: Benchmark, entry: dict[str, Any], report_path: Path) -> list[Path]:
+    """Write a benchmark's plots into ``bench/`` beside the report; returns their paths."""
+    if bench.plots is None:
+        return []
+    folder = report_path.parent / "bench"
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, png in bench.plots(entry["result"]).items():
+        (folder / name).write_bytes(png)
+        written.append(folder / name)
+    return written
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """The results stored at ``path`` (empty when missing or unreadable)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def write_json(path: Path, results: dict[str, Any]) -> dict[str, Any]:
+    """Merge ``results`` into the JSON file at ``path`` (other benchmarks kept); returns all."""
+    merged = {**read_json(path), **results}
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(existing, indent=2, sort_keys=True, default=float) + "\n")
+    path.write_text(json.dumps(merged, indent=2, sort_keys=True, default=float) + "\n")
+    return merged

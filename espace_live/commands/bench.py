@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from espace_live.bench import report
+from espace_live.bench import headline, report
 from espace_live.bench.registry import Budget, discover
 from espace_live.errors import UsageError
 
@@ -22,18 +22,20 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown benchmark {unknown[0]!r}; known: {', '.join(registry)}")
     chosen = [registry[n] for n in (args.names or registry)]
     budget: Budget = args.budget or "full"
+    report_path = Path(args.report)
+    json_path = Path(args.json) if args.json else report_path.with_suffix(".json")
     results = report.run_benchmarks(chosen, budget)
-    command = "espace-live bench " + " ".join(
-        [*(args.names or []), *([f"--{budget}"] if budget != "full" else [])]
-    )
-    sections = {b.name: report.section(b, results[b.name], command.strip()) for b in chosen}
-    report.update_report(Path(args.report), sections)
-    if args.json:
-        report.write_json(Path(args.json), results)
+    command = " ".join(["espace-live bench", *(args.names or []),
+                        *([f"--{budget}"] if budget != "full" else [])])
+    sections = {b.name: report.section(b, results[b.name], command) for b in chosen}
+    report.update_report(report_path, sections)
     for b in chosen:
-        print(report.section(b, results[b.name], command.strip()), file=sys.stderr)
-    print(
-        f"espace-live: wrote {args.report}" + (f" and {args.json}" if args.json else ""),
-        file=sys.stderr,
-    )
+        report.write_plots(b, results[b.name], report_path)
+    merged = report.write_json(json_path, results)
+    readme = Path(args.readme) if args.readme else report_path.parent.parent / "README.md"
+    wrote_readme = headline.update_readme(readme, merged)
+    for b in chosen:
+        print(sections[b.name], file=sys.stderr)
+    print(f"espace-live: wrote {report_path} and {json_path}"
+          + (f"; headline table in {readme}" if wrote_readme else ""), file=sys.stderr)
     return 0

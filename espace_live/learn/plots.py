@@ -92,3 +92,58 @@ def plot(
     if not ok_png:
         raise RuntimeError("PNG encoding failed")
     return bytes(data.tobytes())
+
+
+def bars(
+    labels: Sequence[str],
+    series: Sequence[tuple[str, Sequence[float]]],
+    *,
+    title: str,
+    xlabel: str,
+    size: tuple[int, int] | None = None,
+) -> bytes:
+    """Draw grouped horizontal bars, one group per label and one bar per series; PNG bytes.
+
+    ``series`` is ``(name, values)`` with one value per label; NaN values draw no bar.
+    """
+    n, k = len(labels), max(len(series), 1)
+    bar_h = 12
+    left = 12 + 7 * max((len(s) for s in labels), default=4)
+    right, top, bottom = 60, 50 + 16 * k, 40
+    w, h = size or (720, top + bottom + n * (k * bar_h + 10))
+    img = np.full((h, w, 3), 255, np.uint8)
+    values = np.array([[float(v) for v in vals] for _, vals in series], float).reshape(k, n)
+    finite = values[np.isfinite(values)]
+    hi = float(finite.max()) if finite.size else 1.0
+    hi = hi if hi > 0 else 1.0
+    span = w - left - right
+    for t in _nice_ticks(0.0, hi):
+        if 0 <= t <= hi * 1.001:
+            px = int(left + t / hi * span)
+            cv2.line(img, (px, top - 4), (px, h - bottom), (225, 225, 225), 1)
+            cv2.putText(img, f"{t:g}", (px - 10, h - bottom + 16), _FONT, 0.4, (0, 0, 0), 1,
+                        cv2.LINE_AA)
+    for i, label in enumerate(labels):
+        y0 = top + i * (k * bar_h + 10)
+        cv2.putText(img, label, (6, y0 + k * bar_h // 2 + 5), _FONT, 0.4, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        for j in range(k):
+            v = values[j, i]
+            if not np.isfinite(v):
+                continue
+            x1 = int(left + max(v, 0.0) / hi * span)
+            y = y0 + j * bar_h
+            cv2.rectangle(img, (left, y), (max(x1, left + 1), y + bar_h - 2),
+                          COLOURS[j % len(COLOURS)], -1)
+            cv2.putText(img, f"{v:.3g}", (x1 + 4, y + bar_h - 3), _FONT, 0.35, (0, 0, 0), 1,
+                        cv2.LINE_AA)
+    for j, (name, _) in enumerate(series):
+        cv2.putText(img, name, (left, 40 + 16 * j), _FONT, 0.45, COLOURS[j % len(COLOURS)], 1,
+                    cv2.LINE_AA)
+    cv2.line(img, (left, top - 4), (left, h - bottom), (0, 0, 0), 1)
+    cv2.putText(img, title, (left, 20), _FONT, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 40, h - 10), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    ok_png, data = cv2.imencode(".png", img[:, :, ::-1])
+    if not ok_png:
+        raise RuntimeError("PNG encoding failed")
+    return bytes(data.tobytes())
