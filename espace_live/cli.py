@@ -123,6 +123,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "frame (cameras, network; default by input kind)",
     )
     p.add_argument(
+        "--timeout",
+        type=_positive_float,
+        metavar="S",
+        help="give up (output finalised, exit 1) when a live input delivers nothing for S "
+        "seconds (default 5 for cameras, 10 for network streams, none for files and pipes)",
+    )
+    p.add_argument(
         "-f",
         "--format",
         dest="format",
@@ -301,15 +308,20 @@ def _on_terminate(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-def _install_signal_handlers() -> Any:
+def _install_signal_handlers() -> dict[int, Any] | None:
     if threading.current_thread() is not threading.main_thread():
         return None
-    return signal.signal(signal.SIGTERM, _on_terminate)
+    previous: dict[int, Any] = {signal.SIGTERM: signal.signal(signal.SIGTERM, _on_terminate)}
+    # Past a file-size limit (ulimit -f) the kernel kills the writer with SIGXFSZ unless it is
+    # ignored; ignored, the write fails with EFBIG and the user gets a one-line error instead.
+    if hasattr(signal, "SIGXFSZ"):
+        previous[signal.SIGXFSZ] = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    return previous
 
 
-def _restore_signal_handlers(previous: Any) -> None:
-    if previous is not None:
-        signal.signal(signal.SIGTERM, previous)
+def _restore_signal_handlers(previous: dict[int, Any] | None) -> None:
+    for signum, handler in (previous or {}).items():
+        signal.signal(signum, handler)
 
 
 def _silence_stdout() -> None:

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
-from espace_live.errors import EspaceError
+from espace_live.errors import DeviceError, EspaceError
 from espace_live.media.frames import Frame
 from espace_live.media.sink import Sink
 from espace_live.media.source import AudioPacket, Source
@@ -27,6 +27,8 @@ from espace_live.samples import Samples
 DropPolicy = Literal["never", "oldest"]
 Item = Frame | AudioPacket
 _END = object()
+#: What :meth:`BoundedQueue.get` returns when its wait ran out.
+TIMEOUT = object()
 
 
 class Stage(Protocol):
@@ -84,10 +86,18 @@ class BoundedQueue:
             self._items.append(_END)
             self._cond.notify_all()
 
-    def get(self) -> Any:
+    def get(self, timeout: float | None = None) -> Any:
+        """The next item; :data:`TIMEOUT` when none came within ``timeout`` seconds."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
         with self._cond:
             while not self._items:
-                self._cond.wait()
+                if deadline is None:
+                    self._cond.wait()
+                    continue
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    return TIMEOUT
+                self._cond.wait(left)
             item = self._items.popleft()
             self._cond.notify_all()
             return item
@@ -158,6 +168,7 @@ def run(
     on_progress: Callable[[PipelineStats], None] | None = None,
     progress_every: float = 0.5,
     stop: threading.Event | None = None,
+    stall_timeout: float | None = None,
 ) -> PipelineStats:
     """Stream every item of ``source`` through ``stage`` into ``sink``, then close the sink.
 
@@ -178,6 +189,10 @@ def run(
     stop : threading.Event, optional
         Set it (e.g. from a signal handler) to end the run early; frames already read are still
         filtered and written, and the sink is finalised.
+    stall_timeout : float, optional
+        For live sources: when nothing arrives for this many seconds (a camera that stopped
+        delivering), end the run with :class:`~espace_live.errors.DeviceError` after
+        finalising the sink with every frame received.
 
     Returns
     -------
@@ -194,6 +209,7 @@ def run(
     in_q = BoundedQueue(queue_size, drop=drop)
     out_q = BoundedQueue(queue_size)
     errors: list[BaseException] = []
+    stalled: DeviceError | None = None
 
     def reader() -> None:
         try:
@@ -248,7 +264,14 @@ def run(
     last_progress = time.perf_counter()
     try:
         while True:
-            item = in_q.get()
+            item = in_q.get(timeout=stall_timeout)
+            if item is TIMEOUT:
+                stop.set()
+                stalled = DeviceError(
+                    f"{getattr(source, 'name', 'the source')} stopped delivering frames: "
+                    f"nothing for {stall_timeout:g} s (the {stats.frames_in} frames received "
+                    "are written)")
+                break
             if item is _END:
                 # The reader ends early only when told to stop (signal, or a failed sink).
                 stats.interrupted = stop.is_set() and not errors
@@ -291,4 +314,6 @@ def run(
     if errors:
         first = next((e for e in errors if isinstance(e, EspaceError)), errors[0])
         raise first
+    if stalled is not None:
+        raise stalled
     return stats

@@ -118,3 +118,192 @@ def test_a_signal_finalises_the_output_with_every_frame_received(
     got = probe(out)  # readable: the container was closed properly
     assert 30 < len(got.indices) < 120
     assert got.indices == list(range(len(got.indices)))
+
+
+def _demo_frames(n: int) -> list[np.ndarray]:
+    from espace_live.resources import model_path
+    from espace_live.synth.measure import decode_frames
+
+    frames = []
+    for img in decode_frames(model_path("demo", "demo_happy.mp4")):
+        frames.append(img)
+        if len(frames) == n:
+            break
+    return frames
+
+
+def _write(path: Path, frames: list[np.ndarray], *, rotation: int = 0,
+           codec: str = "libx264") -> Path:
+    with av.open(str(path), "w") as oc:
+        vs = oc.add_stream(codec, rate=30)
+        h, w = frames[0].shape[:2]
+        vs.width, vs.height, vs.pix_fmt = w, h, "yuv444p" if (w % 2 or h % 2) else "yuv420p"
+        vs.options = {"preset": "ultrafast", "crf": "12"}
+        if rotation:
+            vs.set_display_rotation(rotation)
+        for i, img in enumerate(frames):
+            f = av.VideoFrame.from_ndarray(img, format="rgb24")
+            f.pts, f.time_base = i, Fraction(1, 30)
+            for p in vs.encode(f):
+                oc.mux(p)
+        for p in vs.encode(None):
+            oc.mux(p)
+    return path
+
+
+def _decoded(path: Path) -> tuple[list[np.ndarray], int]:
+    with av.open(str(path)) as c:
+        frames = [f for f in c.decode(video=0)]
+        return [f.to_ndarray(format="rgb24") for f in frames], (frames[0].rotation if frames
+                                                                else 0)
+
+
+def test_odd_size_641x479_is_kept(tmp_path: Path, cli_env: dict[str, str]) -> None:
+    rng = np.random.default_rng(1)
+    src = _write(tmp_path / "odd.mkv", [rng.integers(0, 255, (479, 641, 3), np.uint8)] * 4)
+    out = tmp_path / "out.mp4"
+    res = run_cli(["--passthrough", str(src), "-o", str(out)], env=cli_env)
+    assert res.returncode == 0 and "yuv444p" in res.stderr.decode()
+    got = probe(out)
+    assert got.size == (641, 479) and len(got.video_times) == 4
+
+
+def test_rotation_is_kept_and_the_sideways_face_is_restyled(tmp_path: Path,
+                                                           cli_env: dict[str, str]) -> None:
+    upright = _demo_frames(20)
+    # Stored sideways (a phone held upright): the player turns it 90° counter-clockwise.
+    src = _write(tmp_path / "rot.mp4", [np.ascontiguousarray(np.rot90(f, -1)) for f in upright],
+                 rotation=90)
+    out = tmp_path / "out.mp4"
+    res = run_cli(["run", str(src), "-o", str(out), "--style", "neutral", "--from", "happy"],
+                  env=cli_env)
+    assert res.returncode == 0, res.stderr.decode()
+    ins, _ = _decoded(src)
+    outs, rotation = _decoded(out)
+    assert rotation == 90 and len(outs) == 20 and outs[0].shape == ins[0].shape == (640, 480, 3)
+    # The face was found and changed though stored sideways (the tracker's similarity pose
+    # takes the quarter turn: the result is within 0.02 grey levels mean of restyling the
+    # upright frames, docs/robustness.md).
+    diff = np.abs(outs[-1].astype(int) - ins[-1].astype(int)).max(axis=2)
+    assert (diff > 20).sum() > 300, (diff > 20).sum()
+    passthrough = tmp_path / "pass.mp4"
+    assert run_cli(["--passthrough", str(src), "-o", str(passthrough)],
+                   env=cli_env).returncode == 0
+    assert _decoded(passthrough)[1] == 90
+
+
+def test_a_4k_video_comes_out_whole(tmp_path: Path, cli_env: dict[str, str]) -> None:
+    frames = [cv2.resize(f, (3840, 2160), interpolation=cv2.INTER_LINEAR)
+              for f in _demo_frames(3)]
+    src = _write(tmp_path / "uhd.mp4", frames)
+    out = tmp_path / "out.mp4"
+    res = run_cli(["run", str(src), "-o", str(out), "--style", "neutral", "--from", "happy"],
+                  env=cli_env, timeout=300)
+    assert res.returncode == 0, res.stderr.decode()
+    got = probe(out)
+    assert got.size == (3840, 2160) and len(got.video_times) == 3
+
+
+def test_the_input_pipe_closing_mid_stream_keeps_every_frame_received(
+    tmp_path: Path, cli_env: dict[str, str]
+) -> None:
+    clip = write_test_clip(tmp_path / "in.nut", size=(320, 240), frames=90)
+    cut = clip.read_bytes()[: clip.stat().st_size // 2]
+    part = tmp_path / "part.nut"
+    part.write_bytes(cut)
+    with av.open(str(part)) as c:
+        expected = sum(1 for _ in c.decode(video=0))
+    out = tmp_path / "out.mkv"
+    res = run_cli(["--passthrough", "-", "-o", str(out)], env=cli_env, input=cut)
+    assert res.returncode == 0, res.stderr.decode()
+    got = probe(out)
+    assert 10 < expected < 90 and got.indices == list(range(expected))
+
+
+def test_a_file_size_limit_is_a_clear_error(tmp_path: Path, cli_env: dict[str, str]) -> None:
+    import resource
+
+    clip = write_test_clip(tmp_path / "in.mp4", size=(640, 480), frames=150)
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    out = subprocess.run(
+        [sys.executable, "-m", "espace_live", "--passthrough", str(clip), "-o",
+         str(tmp_path / "big.mkv")],
+        env=cli_env, capture_output=True, timeout=120, preexec_fn=limit,
+    )
+    _one_line_error(out, "File too large")
+
+
+def test_a_camera_that_stops_delivering_is_an_error_and_the_output_is_kept(
+    tmp_path: Path,
+) -> None:
+    import threading
+
+    from espace_live.cli import main
+    from espace_live.media import camera
+    from espace_live.media.frames import Frame
+    from espace_live.media.source import Source, VideoInfo
+
+    class StallingCamera(Source):
+        """Delivers 15 frames, then nothing (a camera unplugged mid-call)."""
+
+        def __init__(self) -> None:
+            self.kind, self.name, self.audio_stream = "camera", "test camera", None
+            self.video = VideoInfo(160, 120, camera.CLOCK_TB, 30.0, None, None, "raw",
+                                   "rgb24")
+            self.released = threading.Event()
+
+        def __iter__(self):  # type: ignore[no-untyped-def]
+            for i in range(15):
+                time.sleep(1 / 30)  # at a camera's pace, so that none is dropped
+                yield Frame(np.full((120, 160, 3), 8 * i, np.uint8), i * 33_333,
+                            camera.CLOCK_TB, i, time.perf_counter())
+            self.released.wait(60)
+
+        def close(self) -> None:
+            self.released.set()
+
+    camera.register_camera_backend("test-stall", lambda request: StallingCamera())
+    try:
+        out = tmp_path / "cam.mkv"
+        t0 = time.perf_counter()
+        assert main(["--passthrough", "camera:3", "-o", str(out), "--timeout", "1"]) == 1
+        assert time.perf_counter() - t0 < 20
+    finally:
+        camera.unregister_camera_backend("test-stall")
+    assert len(probe(out).video_times) == 15
+
+
+@pytest.fixture(scope="module")
+def scenario_clips(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from espace_live.synth.clip import render_clip
+    from espace_live.synth.scenarios import SCENARIOS
+
+    d = tmp_path_factory.mktemp("scenarios")
+    clips = {}
+    for i, name in enumerate(SCENARIOS):
+        path = d / f"{name}.mp4"
+        render_clip(path, style="happy", text="Hello there. How are you today? I am fine.",
+                    seed=40 + i, scenario=name)
+        clips[name] = path
+    return clips
+
+
+@pytest.mark.parametrize("name", ["talk", "leave-return", "two-faces", "stranger", "occlude",
+                                  "light-jump", "small"])
+def test_every_scenario_keeps_every_frame_and_the_sound(
+    scenario_clips: dict[str, Path], name: str, tmp_path: Path, cli_env: dict[str, str]
+) -> None:
+    src = scenario_clips[name]
+    out = tmp_path / "out.mp4"
+    res = run_cli(["run", str(src), "-o", str(out), "--style", "neutral", "--from", "happy"],
+                  env=cli_env)
+    assert res.returncode == 0, res.stderr.decode()
+    want, got = probe(src), probe(out)
+    assert len(got.video_times) == len(want.video_times) and got.size == want.size
+    assert np.allclose(np.diff(got.video_times), np.diff(want.video_times), atol=1e-3)
+    assert got.audio_codec == want.audio_codec and len(got.audio_times) == len(want.audio_times)
+    warnings = res.stderr.decode().count("trained on another face")
+    assert warnings == (1 if name == "stranger" else 0)

@@ -22,7 +22,8 @@ def time_run(
 ) -> pipeline.PipelineStats:
     """Run ``input_path`` through ``stage`` into ``output`` exactly as ``espace-live run`` does."""
     with open_source(str(input_path)) as src:
-        sink = open_sink(output, audio_stream=src.audio_stream, fps=src.video.fps, **sink_options)
+        sink = open_sink(output, audio_stream=src.audio_stream, fps=src.video.fps,
+                         rotation=src.video.rotation, **sink_options)
         return pipeline.run(src, sink, stage=stage)
 
 

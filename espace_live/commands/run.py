@@ -11,6 +11,9 @@ from espace_live.errors import UsageError
 from espace_live.media.sink import open_sink, sink_kind
 from espace_live.media.source import open_source, source_kind
 
+#: Seconds without a frame after which a live input counts as stopped.
+STALL_TIMEOUT = {"camera": 5.0, "network": 10.0}
+
 
 def _notice(message: str) -> None:
     print(f"espace-live: {message}", file=sys.stderr, flush=True)
@@ -35,6 +38,7 @@ def main(args: argparse.Namespace) -> int:
                          absolute=args.absolute, warn=_notice)
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
+    timeout = args.timeout or STALL_TIMEOUT.get(in_kind)
     with open_source(args.input, fps=args.fps) as src:
         sink = open_sink(
             args.output,
@@ -45,10 +49,12 @@ def main(args: argparse.Namespace) -> int:
             audio_stream=src.audio_stream,
             fps=src.video.fps or args.fps,
             notice=_notice,
+            rotation=src.video.rotation,
         )
         progress = Progress(total=src.video.frames, live=live)
         try:
-            stats = pipeline.run(src, sink, stage=stage, drop=drop, on_progress=progress)
+            stats = pipeline.run(src, sink, stage=stage, drop=drop, on_progress=progress,
+                                 stall_timeout=timeout)
         finally:
             progress.finish()
     if stats.dropped:

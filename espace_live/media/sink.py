@@ -218,6 +218,8 @@ class AvSink(Sink):
         Re-encode audio even where stream copy would fit (network sinks do).
     notice : callable, optional
         Receives one-line notices (pixel-format switches) for stderr.
+    rotation : int
+        Display rotation to write (see :func:`open_sink`).
     """
 
     def __init__(
@@ -232,8 +234,10 @@ class AvSink(Sink):
         fps: float | None = None,
         notice: Callable[[str], None] | None = None,
         name: str | None = None,
+        rotation: int = 0,
     ) -> None:
         self.kind = kind
+        self.rotation = int(rotation) % 360
         self.url = url
         self.name = name or url
         self.format = format
@@ -281,6 +285,8 @@ class AvSink(Sink):
         if rate:
             vs.codec_context.framerate = rate
         vs.options = self.encoder.options()
+        if self.rotation:
+            vs.set_display_rotation(self.rotation)
         self._vstream = vs
         if self._audio_mode == "copy":
             self._astream = self._container.add_stream_from_template(self._in_audio)
@@ -454,6 +460,7 @@ def open_sink(
     fps: float | None = None,
     pace: bool | None = None,
     notice: Callable[[str], None] | None = None,
+    rotation: int = 0,
 ) -> Sink:
     """Open an output by its command-line spec (DESIGN §3.1).
 
@@ -471,6 +478,10 @@ def open_sink(
         For ``vcam``: deliver frames at their timestamps' pace (default on).
     notice : callable, optional
         Receives one-line notices for stderr.
+    rotation : int
+        The input's display rotation (degrees counter-clockwise, as PyAV's
+        ``VideoFrame.rotation``), written as the output's display matrix so players show the
+        frames the same way up.
 
     Raises
     ------
@@ -507,6 +518,7 @@ def open_sink(
         fps=fps,
         notice=notice,
         name="stdout" if kind == "pipe" else spec,
+        rotation=rotation,
     )
 
 

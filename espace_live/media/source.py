@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
@@ -196,8 +196,25 @@ class AvSource(Source):
             rotation=_rotation_of(vs),
         )
         self._closed = False
+        # Decode up to the first frame now: a file without one fails at open, and the display
+        # rotation, which FFmpeg gives per frame, is known before a sink is opened.
+        self._items = self._demux()
+        self._pending: list[Frame | AudioPacket] = []
+        try:
+            for item in self._items:
+                self._pending.append(item)
+                if isinstance(item, Frame):
+                    break
+        except BaseException:
+            self.close()
+            raise
 
     def __iter__(self) -> Iterator[Frame | AudioPacket]:
+        while self._pending:
+            yield self._pending.pop(0)
+        yield from self._items
+
+    def _demux(self) -> Iterator[Frame | AudioPacket]:
         streams = [self._vstream] + ([self.audio_stream] if self.audio_stream is not None else [])
         tb = self.video.time_base
         step = _pts_step(self.video)
@@ -215,6 +232,8 @@ class AvSource(Source):
                         # Raw pipes without timestamps: the frame rate is the clock.
                         pts = 0 if last_pts is None else last_pts + step
                     last_pts = pts
+                    if index == 0 and vframe.rotation:
+                        self.video = replace(self.video, rotation=round(vframe.rotation))
                     image = vframe.to_ndarray(format="rgb24")
                     yield Frame(image, int(pts), tb, index, time.perf_counter())
                     index += 1
