@@ -683,6 +683,17 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
         if not (math.isfinite(value) and value > 0):
             raise _fail(f"{MANIFEST_FILE}: {key} must be a positive number, got {value}")
 
+    auto = manifest["auto_style"]
+    window, margin = auto.get("window"), auto.get("margin")
+    if not (isinstance(window, int) and window > 0 and isinstance(margin, int | float)
+            and math.isfinite(margin)):
+        raise _fail(f"{MANIFEST_FILE}: auto_style needs a positive window and a margin")
+    training = manifest.get("training", {})
+    median = training.get("tracker_residual_median", 1.0) if isinstance(training, dict) else None
+    if not (isinstance(median, int | float) and math.isfinite(median) and median > 0):
+        raise _fail(f"{MANIFEST_FILE}: training.tracker_residual_median must be a positive "
+                    "number")
+
     graphs = {name: _read_checked(folder, f, files) for name, f in GRAPH_FILES.items()}
     arrays = _load_arrays(_read_checked(folder, ARRAYS_FILE, files))
     for key, shape in _expected_arrays(dims).items():
@@ -720,8 +731,15 @@ def _appearance_view(
         raise _fail(f"{MANIFEST_FILE}: the mesh disagrees with {ARRAYS_FILE}")
     if not np.array_equal(arrays["x0"], arrays["ref_shape"].ravel()):
         raise _fail(f"{ARRAYS_FILE}: x0 is not ref_shape flattened")
-    app_stats = manifest.get("appearance", {})
-    tex_expl = app_stats.get("texture_explained", [math.nan] * 3)
+    try:
+        app_stats = dict(manifest.get("appearance", {}))
+        shape_expl = float(app_stats.get("shape_explained", math.nan))
+        tex_expl = tuple(float(v) for v in app_stats.get("texture_explained", [math.nan] * 3))
+        n_frames = int(app_stats.get("n_frames", 0))
+    except (TypeError, ValueError, OverflowError):
+        raise _fail(f"{MANIFEST_FILE}: appearance statistics are malformed") from None
+    if len(tex_expl) != 3:
+        raise _fail(f"{MANIFEST_FILE}: appearance.texture_explained needs three values")
 
     def f32(key: str) -> np.ndarray:
         a = np.asarray(arrays[key], dtype=np.float32)
@@ -741,9 +759,9 @@ def _appearance_view(
         tex_var=f32("tex_var"),
         ws=float(manifest["ws"]),
         wg=float(manifest["wg"]),
-        shape_explained=float(app_stats.get("shape_explained", math.nan)),
-        texture_explained=(float(tex_expl[0]), float(tex_expl[1]), float(tex_expl[2])),
-        n_frames=int(app_stats.get("n_frames", 0)),
+        shape_explained=shape_expl,
+        texture_explained=(tex_expl[0], tex_expl[1], tex_expl[2]),
+        n_frames=n_frames,
     )
     try:
         _ = app.sampler

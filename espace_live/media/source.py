@@ -153,7 +153,9 @@ class AvSource(Source):
                     opts.update(extra)
         opts.update(options or {})
         try:
-            self._container = av.open(url, "r", format=format, options=opts, timeout=10.0)
+            # Tags are free text: a file's broken UTF-8 must not stop its video from playing.
+            self._container = av.open(url, "r", format=format, options=opts, timeout=10.0,
+                                      metadata_errors="replace")
         except av.ProtocolNotFoundError as exc:
             scheme = url.split("://")[0] if "://" in url else url
             raise InputError(
