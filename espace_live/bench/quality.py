@@ -1,0 +1,138 @@
+"""DESIGN §3.5's quality measurements of a restyle against its ``--as`` truth, on arrays.
+
+Everything here takes decoded RGB frames ``(H, W, 3) uint8`` and landmark arrays
+``(T, 468, 2)`` in x, y pixels (NaN rows where no face was found), so that the benchmarks, the
+tests and ``tools/`` measure the same thing the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+
+from espace_live.face import mesh
+from espace_live.synth.measure import CLOSED_IOD, pbm_frames, to_rest
+
+#: DESIGN §3.5: the face mask is dilated by 5 px; background is farther than 25 px from it.
+MASK_DILATE_PX = 5
+BACKGROUND_PX = 25
+
+
+def face_mask(shape: tuple[int, ...], *point_sets: np.ndarray) -> np.ndarray:
+    """The face mask: the filled convex hull of the landmark sets, dilated by 5 px.
+
+    Parameters
+    ----------
+    shape : tuple
+        The frame's shape (H, W, ...).
+    *point_sets : (N, 2) ndarray
+        Landmarks, x, y pixels (the source's and the truth's ground truth).
+
+    Returns
+    -------
+    (H, W) bool ndarray
+    """
+    mask = np.zeros(shape[:2], np.uint8)
+    pts = np.vstack(point_sets).astype(np.float32)
+    cv2.fillConvexPoly(mask, cv2.convexHull(pts).astype(np.int32), 1)
+    k = 2 * MASK_DILATE_PX + 1
+    return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+
+
+def background(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels farther than 25 px from the face mask."""
+    outside = (~mask).astype(np.uint8)
+    return cv2.distanceTransform(outside, cv2.DIST_L2, 5) > BACKGROUND_PX
+
+
+def residual_ratio(outputs: Sequence[np.ndarray], inputs: Sequence[np.ndarray],
+                   truths: Sequence[np.ndarray], masks: Sequence[np.ndarray]) -> float:
+    """Σ (out − truth)² over face-mask pixels and frames, over the same for (in − truth)²."""
+    num = den = 0.0
+    for o, i, t, m in zip(outputs, inputs, truths, masks, strict=True):
+        tt = t[m].astype(np.float64)
+        num += float(((o[m].astype(np.float64) - tt) ** 2).sum())
+        den += float(((i[m].astype(np.float64) - tt) ** 2).sum())
+    return num / den if den > 0 else float("nan")
+
+
+def background_change(outputs: Sequence[np.ndarray], inputs: Sequence[np.ndarray],
+                      masks: Sequence[np.ndarray]) -> int:
+    """The largest absolute difference between output and input over background pixels."""
+    worst = 0
+    for o, i, m in zip(outputs, inputs, masks, strict=True):
+        bg = background(m)
+        if bg.any():
+            worst = max(worst, int(np.abs(o[bg].astype(np.int16) - i[bg]).max()))
+    return worst
+
+
+def landmark_error(detected: np.ndarray, truth: np.ndarray) -> float:
+    """Median point error on the mesh subset in units of the truth's IOD (found frames only)."""
+    found = ~np.isnan(detected[:, 0, 0])
+    if not found.any():
+        return float("nan")
+    iod = np.asarray(mesh.iod(truth[found]))
+    err = np.linalg.norm(mesh.subset(detected[found]) - mesh.subset(truth[found]), axis=-1)
+    return float(np.median(err / iod[:, None]))
+
+
+def subset_error(points: np.ndarray, truth: np.ndarray) -> float:
+    """Median error of (T, n, 2) mesh-subset points against (T, 468, 2) truth, in IOD units."""
+    ok = ~np.isnan(points[:, 0, 0])
+    if not ok.any():
+        return float("nan")
+    iod = np.asarray(mesh.iod(truth[ok]))
+    err = np.linalg.norm(points[ok] - mesh.subset(truth[ok]), axis=-1)
+    return float(np.median(err / iod[:, None]))
+
+
+def _second_difference_rms(landmarks: np.ndarray, camera: np.ndarray) -> float:
+    rest = mesh.subset(to_rest(landmarks, camera))
+    d2 = rest[2:] - 2 * rest[1:-1] + rest[:-2]
+    ok = ~np.isnan(d2[:, 0, 0])
+    return float(np.sqrt(np.mean(np.sum(d2[ok] ** 2, axis=-1)))) if ok.any() else float("nan")
+
+
+def jitter_ratio(output_lm: np.ndarray, truth_lm: np.ndarray, camera: np.ndarray) -> float:
+    """RMS second difference of the output's detected landmarks (camera removed) over the
+    same for the landmarks detected on the truth clip."""
+    return _second_difference_rms(output_lm, camera) / _second_difference_rms(truth_lm, camera)
+
+
+def mouth_sync(output_lm: np.ndarray, truth_gt: np.ndarray, sidecar: Any) -> dict[str, float]:
+    """Inner-lip opening (p13–p14) of the output against the truth, and p/b/m closures kept.
+
+    Parameters
+    ----------
+    output_lm : (T, 468, 2) ndarray
+        The landmarker on the output frames.
+    truth_gt : (T, 468, 2) ndarray
+        The truth clip's ground-truth landmarks.
+    sidecar : mapping
+        The truth's sidecar (phonemes, their times, fps).
+
+    Returns
+    -------
+    dict
+        ``corr``: correlation over frames where the output's face was found; ``pbm``: share of
+        the truth's closed p/b/m phonemes at which the output's lips close too; ``pbm_count``.
+    """
+    found = ~np.isnan(output_lm[:, 0, 0])
+    out_open = np.asarray(mesh.mouth_opening(output_lm)) / np.asarray(mesh.iod(output_lm))
+    true_open = np.asarray(mesh.mouth_opening(truth_gt)) / np.asarray(mesh.iod(truth_gt))
+    corr = float(np.corrcoef(out_open[found], true_open[found])[0, 1]) if found.sum() > 2 \
+        else float("nan")
+    kept = []
+    for idx in pbm_frames(sidecar["phonemes"], sidecar["phoneme_times"], float(sidecar["fps"]),
+                          len(truth_gt)):
+        if true_open[idx].min() >= CLOSED_IOD:
+            continue  # the truth itself does not close here
+        idx = idx[found[idx]]
+        if idx.size:
+            kept.append(bool(out_open[idx].min() < CLOSED_IOD))
+    return {"corr": corr, "pbm": float(np.mean(kept)) if kept else float("nan"),
+            "pbm_count": len(kept)}
