@@ -36,14 +36,28 @@ def test_report_sections_are_replaced_not_duplicated(tmp_path: Path) -> None:
     assert "A2" in text and "A1" not in text and "B1" in text and text.count("bench:a begin") == 1
 
 
-def test_bench_io_writes_its_figures(tmp_path: Path) -> None:
-    md, js = tmp_path / "benchmarks.md", tmp_path / "bench.json"
-    assert main(["bench", "io", "--quick", "--report", str(md), "--json", str(js)]) == 0
-    text = md.read_text()
-    assert "## `io`" in text and "1280x720" in text and "espace-live bench io --quick" in text
-    rows = json.loads(js.read_text())["io"]["result"]["sizes"]
+def test_the_quick_bench_writes_every_section_its_json_plots_and_the_headline(
+    tmp_path: Path,
+) -> None:
+    from espace_live.bench import headline
+
+    docs = tmp_path / "docs"
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# espace-live\n\n{headline.BEGIN}\n{headline.END}\n")
+    assert main(["bench", "--quick", "--report", str(docs / "benchmarks.md")]) == 0
+    names = set(registry.discover())
+    text = (docs / "benchmarks.md").read_text()
+    assert all(f"## `{n}`" in text for n in names) and "espace-live bench --quick" in text
+    results = json.loads((docs / "benchmarks.json").read_text())
+    assert set(results) == names and all(r["budget"] == "quick" for r in results.values())
+    rows = results["io"]["result"]["sizes"]
     assert [r["size"] for r in rows] == ["640x480", "1280x720"]
     assert all(r["file_fps"] > 0 and r["null_fps"] > r["file_fps"] * 0.5 for r in rows)
+    pipe = results["pipeline"]["result"]
+    assert pipe["sizes"]["640x480"]["file_pass_fps"] > 0 and pipe["startup"]["peak_rss_mib"] > 50
+    assert (docs / "bench" / "pipeline_stages.png").stat().st_size > 1000
+    table = readme.read_text()
+    assert "file → file at 640×480" in table and "residual ratio" in table
 
 
 def test_unknown_benchmark_is_a_usage_error() -> None:

@@ -7,14 +7,12 @@ beside the linear-stretch baseline of the same takes.
 
 from __future__ import annotations
 
-import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from espace_live.bench.registry import Budget, register
-from espace_live.bench.timing import scratch_dir
+from espace_live.bench.timing import trained_on
 from espace_live.learn.report import alignment_error
 
 STYLES = ("neutral", "happy", "angry")
@@ -50,36 +48,26 @@ def _render(result: dict[str, Any]) -> str:
 @register("train", summary="training time and alignment error on synthetic takes",
           render=_render)
 def bench_train(budget: Budget) -> dict[str, Any]:
-    from espace_live.synth.clip import render_clip
-    from espace_live.train import Take, train
-
     passage = "piper" if budget == "quick" else "alice"
-    with scratch_dir() as tmp:
-        takes = []
-        for i, style in enumerate(STYLES):
-            path = Path(tmp) / f"{style}.mp4"
-            render_clip(path, style=style, passage=passage, seed=100 + i)
-            takes.append(Take(style, path))
-        t0 = time.perf_counter()
-        result = train(takes, Path(tmp) / "model")
-        train_s = time.perf_counter() - t0
-        sides = {t.style: np.load(t.path.with_suffix(".npz")) for t in takes}
-        ct_ref = sides[STYLES[0]]["content_time"]
-        fps = float(sides[STYLES[0]]["fps"])
-        seconds = sum(len(s["content_time"]) / float(s["fps"]) for s in sides.values())
-        rows = {}
-        for style in STYLES[1:]:
-            ct = sides[style]["content_time"]
-            pairs = result["frame_pairs"][style]
-            lin = _linear_pairs(len(ct), len(ct_ref))
-            dtw_mean = alignment_error(pairs, ct_ref, ct, fps)
-            lin_mean = alignment_error(lin, ct_ref, ct, fps)
-            rows[style] = {
-                "dtw_mean": dtw_mean,
-                "dtw_p95": float(np.percentile(_per_frame(pairs, ct_ref, ct, fps), 95)),
-                "linear_mean": lin_mean,
-                "ratio": dtw_mean / lin_mean if lin_mean > 0 else float("nan"),
-            }
+    trained = trained_on(passage, STYLES)
+    result, train_s = trained.result, trained.train_s
+    sides = {s: np.load(p.with_suffix(".npz")) for s, p in zip(STYLES, trained.takes, strict=True)}
+    ct_ref = sides[STYLES[0]]["content_time"]
+    fps = float(sides[STYLES[0]]["fps"])
+    seconds = sum(len(s["content_time"]) / float(s["fps"]) for s in sides.values())
+    rows = {}
+    for style in STYLES[1:]:
+        ct = sides[style]["content_time"]
+        pairs = result["frame_pairs"][style]
+        lin = _linear_pairs(len(ct), len(ct_ref))
+        dtw_mean = alignment_error(pairs, ct_ref, ct, fps)
+        lin_mean = alignment_error(lin, ct_ref, ct, fps)
+        rows[style] = {
+            "dtw_mean": dtw_mean,
+            "dtw_p95": float(np.percentile(_per_frame(pairs, ct_ref, ct, fps), 95)),
+            "linear_mean": lin_mean,
+            "ratio": dtw_mean / lin_mean if lin_mean > 0 else float("nan"),
+        }
     return {
         "passage": passage,
         "seconds_of_video": seconds,

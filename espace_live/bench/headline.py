@@ -87,12 +87,24 @@ def _speed(results: dict[str, Any]) -> list[Row]:
                      "≤ 5 %"))
     train_s = _get(results, "train", "train_s")
     if train_s is not None:
-        rows.append(("training time, three 13 s takes", f"{train_s:.0f} s", "", "≤ 60 s"))
+        video = _get(results, "train", "seconds_of_video") or float("nan")
+        rows.append((f"training time, three takes ({video:.0f} s of video)", f"{train_s:.0f} s",
+                     "", "≤ 60 s for 45 s"))
     return rows
 
 
+def _alignment(results: dict[str, Any]) -> list[Row]:
+    rows = _get(results, "train", "alignment") or {}
+    if not rows:
+        return []
+    dtw = max(r["dtw_mean"] for r in rows.values())
+    lin = min(r["linear_mean"] for r in rows.values())
+    return [("alignment error of takes, frames (worst take)", f"{dtw:.2f} (DTW)",
+             f"linear stretch {lin:.2f} (best take)", "DTW below linear stretch")]
+
+
 SECTIONS: tuple[tuple[str, Callable[[dict[str, Any]], list[Row]]], ...] = (
-    ("quality", _quality), ("speed", _speed))
+    ("quality", _quality), ("alignment", _alignment), ("speed", _speed))
 
 
 def table(results: dict[str, Any]) -> str:

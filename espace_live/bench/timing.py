@@ -1,10 +1,14 @@
-"""Shared timing helpers for benchmarks: a whole run through the real pipeline, and medians."""
+"""Shared helpers for benchmarks: a whole run through the real pipeline, medians, and a model
+trained once per process on synthetic takes."""
 
 from __future__ import annotations
 
+import functools
 import statistics
 import tempfile
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,3 +45,41 @@ def median_of(runs: int, fn: Callable[[], float]) -> dict[str, float]:
 def scratch_dir() -> tempfile.TemporaryDirectory[str]:
     """A temporary folder for a benchmark's media."""
     return tempfile.TemporaryDirectory(prefix="espace-bench-")
+
+
+@dataclass(frozen=True)
+class TrainedTakes:
+    """A model trained on synthetic takes, kept for the rest of the process."""
+
+    folder: Path
+    takes: tuple[Path, ...]
+    styles: tuple[str, ...]
+    train_s: float
+    result: dict[str, Any]
+
+
+_KEEP: list[tempfile.TemporaryDirectory[str]] = []
+
+
+@functools.lru_cache(maxsize=4)
+def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100) -> TrainedTakes:
+    """Render one take of ``passage`` per style (seeds ``seed + i``) and train a model on them.
+
+    Cached per process, so the ``train`` and ``restyle`` benchmarks of one run share one
+    training (and its time is measured once). The folder lives until the process exits.
+    """
+    from espace_live.synth.clip import render_clip
+    from espace_live.train import Take, train
+
+    tmp = scratch_dir()
+    _KEEP.append(tmp)
+    takes = []
+    for i, style in enumerate(styles):
+        path = Path(tmp.name) / f"{passage}_{style}.mp4"
+        render_clip(path, style=style, passage=passage, seed=seed + i)
+        takes.append(Take(style, path))
+    t0 = time.perf_counter()
+    result = train(takes, Path(tmp.name) / "model")
+    train_s = time.perf_counter() - t0
+    return TrainedTakes(Path(tmp.name) / "model", tuple(t.path for t in takes), styles, train_s,
+                        result)
