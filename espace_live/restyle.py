@@ -131,6 +131,15 @@ class Restyler:
         constant-offset baseline of DESIGN §3.5), through the same synthesis.
     warn : callable, optional
         Receives one-line warnings (default: stderr).
+    delta_hook : callable, optional
+        A diagnostic seam (``tools/diagnose_restyle.py``): ``delta_hook(frame.index, y, dy)``
+        receives each restyled frame's code y (K,) and the change Δy (K,) about to be
+        synthesised (after ``strength``), and returns the Δy to synthesise instead.
+
+    Attributes
+    ----------
+    last_fit : Fit or None
+        The fit of the frame pushed last (None: no restylable face), for diagnostics.
 
     Not thread-safe: one Restyler per stream.
     """
@@ -148,6 +157,7 @@ class Restyler:
         tracking: str = "landmarks",
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
+        delta_hook: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.model = model if isinstance(model, Model) else load_model(model)
         m = self.model
@@ -171,6 +181,8 @@ class Restyler:
         if baseline not in (None, "constant"):
             raise UsageError(f"baseline must be None or 'constant', got {baseline!r}")
         self.baseline = baseline
+        self._delta_hook = delta_hook
+        self.last_fit: Fit | None = None
         self._face_box = np.zeros(4, np.float32)
         self.target = parse_mix(style, self.styles)
         self.auto = source_style == "auto"
@@ -203,13 +215,28 @@ class Restyler:
 
     # -- the public API ------------------------------------------------------------------------
 
-    def push(self, frame: Frame) -> list[Frame]:
-        """Add a frame; returns the frames now ready (empty while the look-ahead fills)."""
+    def push(self, frame: Frame, *, points: np.ndarray | None = None) -> list[Frame]:
+        """Add a frame; returns the frames now ready (empty while the look-ahead fills).
+
+        Parameters
+        ----------
+        frame : Frame
+        points : (468, 2) or (n, 2) ndarray, optional
+            A diagnostic seam: the face's points (x, y image pixels, e.g. ground truth) used
+            instead of tracking; the face is taken to be this person, with no fade-in.
+        """
         self.stats.frames += 1
         if self._identity:
             return [frame]
         t0 = time.perf_counter()
-        fit = self._track(frame.image)
+        if points is None:
+            fit = self._track(frame.image)
+        else:
+            self._ensure_tracking()
+            assert self._tracker is not None
+            fit = self._tracker.measure(frame.image, points)
+            self._since_acquire = FADE_FRAMES
+        self.last_fit = fit
         self.stats.track_s.append(time.perf_counter() - t0)
         # Nothing changes while a new face is being checked; once it is, the effect fades in.
         fade = min(1.0, self._since_acquire / FADE_FRAMES) if fit is not None else 0.0
@@ -374,6 +401,8 @@ class Restyler:
         else:
             delta, absolute = m.restyle(bundle, source, self.target)
             dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
+        if self._delta_hook is not None:
+            dy = np.asarray(self._delta_hook(entry.frame.index, y, dy), np.float32)
         self.stats.restyle_s.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
         image = self._synthesise(entry, dy)
