@@ -32,7 +32,7 @@ import numpy as np
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.errors import UsageError
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
-from espace_live.face.tracker import EigenTracker, Fit
+from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
 from espace_live.face.warp import sample_texture
 from espace_live.learn.appearance import (
     delta_to_shape_texture,
@@ -122,10 +122,12 @@ class Restyler:
     texture_strength : float
         Scale of the texture part of the change, relative to ``strength`` (docs/method.md: the
         predicted texture change is noisier than the shape change; 0.5 measured best).
-    tracking : {"landmarks", "eigen"}
-        Where the face's points come from each frame: the generic landmarker in tracking mode,
-        or that refined by the eigen-tracker (the person-specific fit). Either way the
-        eigen-tracker's residual at the points decides "this person or not" and a lost track.
+    tracking : {"eigen", "landmarks"}
+        Where the face's points come from each frame: the eigen-tracker's short fit
+        (``face.tracker.JUDGE_ITERATIONS``) from the generic landmarker's points (tracking
+        mode), or the landmarker's points themselves. Either way the fit's residual decides
+        "this person or not" and a lost track (the model is trained on fitted points, so the
+        residual at the landmarker's own points rises with their misregistration).
     baseline : {None, "constant"}
         ``"constant"`` replaces the model's Δy by the difference of the styles' mean y (the
         constant-offset baseline of DESIGN §3.5), through the same synthesis.
@@ -154,7 +156,7 @@ class Restyler:
         lookahead: int | None = None,
         absolute: bool = False,
         texture_strength: float = 0.5,
-        tracking: str = "landmarks",
+        tracking: str = "eigen",
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
         delta_hook: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
@@ -208,6 +210,7 @@ class Restyler:
         self._typical_residual = float(
             training.get("tracker_residual_median", m.residual_threshold / 6.0)
         )
+        self._judge_fitted = m.manifest.get("residual_measure") == "tracker_fit"
         self._since_acquire = 0
         self._warned = False
         self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
@@ -270,7 +273,8 @@ class Restyler:
     def _ensure_tracking(self) -> None:
         if self._tracker is None:
             self._landmarker = FaceLandmarker(tracking=True, max_faces=4)
-            self._tracker = EigenTracker(self.model.tracker_model)
+            self._tracker = EigenTracker(self.model.tracker_model,
+                                         start_iterations=JUDGE_ITERATIONS)
 
     def _track(self, image: np.ndarray) -> Fit | None:
         """The face to restyle in this frame, or None (no face, a stranger, a lost track)."""
@@ -289,14 +293,26 @@ class Restyler:
         fit = self._acquire(image, faces) if self._state == "search" else self._follow(image, faces)
         if fit is None:
             return None
-        if self.tracking == "eigen":
-            fit = self._refine(image, fit)
         self._since_acquire += 1
         return fit
 
     def _measure(self, image: np.ndarray, face: Face) -> Fit:
+        """The short fit from the landmarker's points (its residual judges the face); with
+        ``tracking="landmarks"`` the face keeps the landmarker's points."""
         assert self._tracker is not None
-        return self._tracker.measure(image, face.landmarks)
+        if not self._judge_fitted:
+            # A model calibrated at the landmarker's own points (residual_measure
+            # "tracker_residual", trainers before the fitted training points): judge there.
+            at = self._tracker.measure(image, face.landmarks)
+            if self.tracking == "landmarks":
+                return at
+            fit = self._tracker.start(image, face.landmarks)
+            return fit if fit.residual < at.residual else at
+        fit = self._tracker.start(image, face.landmarks)
+        if self.tracking == "landmarks":
+            at = self._tracker.measure(image, face.landmarks)
+            fit = replace(at, residual=fit.residual)
+        return fit
 
     def _acquire(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """A face (re)appeared: take the one the model fits best, and start checking it."""
@@ -347,12 +363,6 @@ class Restyler:
             if self._state != "track":
                 return None  # not yet known to be this person: leave the frame alone
         return fit
-
-    def _refine(self, image: np.ndarray, fit: Fit) -> Fit:
-        """The eigen-tracker's fit from the landmarker's points, where it fits better."""
-        assert self._tracker is not None
-        refined = self._tracker.start(image, fit.points)
-        return refined if refined.residual < fit.residual else fit
 
     def _decide_person(self) -> None:
         residual = float(np.min(self._verify))

@@ -23,7 +23,7 @@ import numpy as np
 from espace_live.errors import InputError, NoFaceError, UsageError
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import SUBSET
-from espace_live.face.tracker import EigenTracker, build_tracker_model
+from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
 from espace_live.learn import align, bilinear
 from espace_live.learn.appearance import AppearanceModel, fit_appearance_codes
 from espace_live.media.audio import read_audio
@@ -77,8 +77,14 @@ class TrainOptions:
     #: Ridge of the content estimate, relative to each style block's largest singular value
     #: (docs/method.md: with the plain pseudo-inverse, held-out takes came out worse than
     #: untouched).
-    ridge: float = 0.1
+    ridge: float = 0.3
     basis_dtype: str = "float16"
+    #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
+    #: points"): fit the appearance model, fit it back to every training frame from the
+    #: landmarker's points, refit on the fitted points. 0 trains on the landmarker's points.
+    refine: int = 3
+    #: Texture modes per channel of the refining fit (:func:`refine_points`).
+    refine_texture_modes: int = 0
 
 
 def parse_takes(specs: Sequence[str]) -> list[Take]:
@@ -182,23 +188,70 @@ def bundles(columns: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
     return stacked[:, ok].reshape(s, int(ok.sum()), m * k), starts[ok]
 
 
+def _tracker_for(model: AppearanceModel, texture_modes: int | None = None,
+                 **options: Any) -> EigenTracker:
+    pg = model.Pg if texture_modes is None else model.Pg[:, :, :texture_modes]
+    return EigenTracker(build_tracker_model(
+        ref_shape=model.ref_shape, ref_size=model.ref_size, triangles=model.triangles,
+        shape_modes=model.Ps, shape_var=model.shape_var, tex_mean=model.g0, tex_modes=pg,
+        ws=model.ws, wg=model.wg,
+    ), **options)
+
+
+def refine_points(model: AppearanceModel, takes: list[TakeData],
+                  starts: list[np.ndarray], *, texture_modes: int = 0) -> list[np.ndarray]:
+    """The eigen-tracker's fit of ``model`` to every training frame, from the given points.
+
+    The landmarker's points jitter from frame to frame and lag behind fast mouth moves; the
+    appearance model fitted on them is blurred by that misregistration, and so are the style
+    differences the bilinear model learns. Fitting the model back to each frame registers the
+    frames' textures to each other (and the next model fitted on these points is sharper). As
+    the Restyler's ``tracking="eigen"``, a frame keeps its starting points where the fit is no
+    better there.
+
+    Parameters
+    ----------
+    model : AppearanceModel
+    takes : list of TakeData
+    starts : list of (T, n, 2) ndarray
+        Per take, the points each frame's fit starts from (NaN: no face).
+    texture_modes : int
+        Texture modes per channel the fit may use. Few: the modes of a model fitted on
+        misregistered frames span the misregistration itself, so a fit with all of them
+        projects out the very error that would pull the points into place.
+
+    Returns
+    -------
+    list of (T, n, 2) float32 ndarray
+    """
+    tracker = _tracker_for(model, texture_modes)
+    out = []
+    for data, pts in zip(takes, starts, strict=True):
+        new = np.array(pts, np.float32)
+        for i, frame in enumerate(_frames(data.take.path)):
+            if i >= len(new) or not np.isfinite(new[i]).all():
+                continue
+            at = tracker.measure(frame.image, new[i]).residual
+            fit = tracker.start(frame.image, new[i])
+            if np.isfinite(fit.residual) and fit.residual < at:
+                new[i] = fit.points
+        out.append(new)
+    return out
+
+
 def residual_threshold(
     model: AppearanceModel, takes: list[TakeData], *, every: int = 4
 ) -> tuple[float, np.ndarray]:
-    """Calibrate "not this person": the eigen-tracker's residual on the training frames."""
-    tm = build_tracker_model(
-        ref_shape=model.ref_shape, ref_size=model.ref_size, triangles=model.triangles,
-        shape_modes=model.Ps, shape_var=model.shape_var, tex_mean=model.g0, tex_modes=model.Pg,
-        ws=model.ws, wg=model.wg,
-    )
-    tracker = EigenTracker(tm)
+    """Calibrate "not this person": the residual of the Restyler's short fit from the
+    landmarker's points (``JUDGE_ITERATIONS``) on the training frames."""
+    tracker = _tracker_for(model, start_iterations=JUDGE_ITERATIONS)
     residuals = []
     for data in takes:
         for i, frame in enumerate(_frames(data.take.path)):
             if i % every or not np.isfinite(data.points[i]).all():
                 continue
-            # The residual at the landmarker's points, as the Restyler measures a live face.
-            residuals.append(tracker.measure(frame.image, data.points[i]).residual)
+            # The short fit from the landmarker's points, as the Restyler judges a live face.
+            residuals.append(tracker.start(frame.image, data.points[i]).residual)
     r = np.asarray(residuals, np.float64)
     r = r[np.isfinite(r)]
     if r.size == 0:
@@ -262,6 +315,15 @@ def train(
     fit = fit_appearance_codes(shapes, images(), shape_modes=opts.shape_modes,
                                texture_modes=opts.texture_modes)
     app = fit.model
+    refined = [d.points for d in data]
+    for r in range(opts.refine):
+        say(f"refining the training points ({r + 1}/{opts.refine})")
+        # Each round starts from the last one's points: the registration improves by rounds.
+        refined = refine_points(app, data, refined, texture_modes=opts.refine_texture_modes)
+        fit = fit_appearance_codes(np.concatenate(refined), images(),
+                                   shape_modes=opts.shape_modes,
+                                   texture_modes=opts.texture_modes)
+        app = fit.model
     start = 0
     for d in data:
         d.codes = fit.codes[start : start + d.n_frames]
@@ -308,6 +370,8 @@ def train(
         "bilinear_relative_error": round(float(np.linalg.norm(recon) /
                                                np.linalg.norm(bilinear.stack(y3))), 6),
         "tracker_residual_median": round(float(np.median(own)), 4),
+        "refine_rounds": int(opts.refine),
+        "ridge": float(opts.ridge),
     }
     t0 = time.perf_counter()
     say(f"writing {out_dir}")
@@ -321,6 +385,7 @@ def train(
         out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,
         bundle=opts.bundle, auto_style=auto, residual_threshold=threshold, stats=stats,
         report_html=html, report_assets=assets, style_mean_y=mean_y,
+        residual_measure="tracker_fit",
         basis_dtype=opts.basis_dtype,  # type: ignore[arg-type]
     )
     timings["write_s"] = time.perf_counter() - t0

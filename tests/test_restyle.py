@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from espace_live.errors import UsageError
+from espace_live.face.mesh import SUBSET
 from espace_live.media.frames import Frame
 from espace_live.model import load_model
 from espace_live.restyle import STRANGER_MESSAGE, Restyler
@@ -161,3 +162,28 @@ def test_with_two_faces_the_other_person_is_untouched(
         assert np.array_equal(o.image[~near_actor], f.image[~near_actor]), i
         restyled += int(not np.array_equal(o.image, f.image))
     assert restyled > len(frames) // 2  # the actor, not the cameraman, was restyled
+
+
+def test_diagnostic_seams_inject_points_and_the_change(model: Any, frames: list[Frame],
+                                                       test_clip: Path) -> None:
+    lm = np.load(test_clip.with_suffix(".npz"))["landmarks"]
+    seen: list[int] = []
+
+    def nothing(i: int, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
+        assert y.shape == dy.shape == (model.K,)
+        seen.append(i)
+        return np.zeros_like(dy)
+
+    r = Restyler(model, style="neutral", source_style="happy", delta_hook=nothing)
+    out = []
+    for f, p in zip(frames[:12], lm, strict=False):
+        out += r.push(f, points=p)
+        assert r.last_fit is not None
+        np.testing.assert_allclose(r.last_fit.points, p[SUBSET], atol=1e-3)
+    out += r.flush()
+    assert seen == list(range(12))  # every frame restyled at once, no fade-in
+    # A zero change leaves the face as it was, up to the warp's rounding.
+    diff = [np.abs(o.image.astype(int) - f.image).max() for o, f in zip(out, frames, strict=False)]
+    assert max(diff) <= 3
+    moved = _run(Restyler(model, style="neutral", source_style="happy"), frames[:12])
+    assert any(not np.array_equal(a.image, b.image) for a, b in zip(moved, out, strict=True))

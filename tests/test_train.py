@@ -112,3 +112,33 @@ def test_bad_takes_are_refused(tmp_path: Path) -> None:
     assert main(["train", "--take", "neutral=x.mp4", "-o", str(tmp_path / "m")]) == 2
     assert main(["train", "--take", "a=missing.mp4", "--take", "b=missing2.mp4",
                  "-o", str(tmp_path / "m")]) == 1
+
+
+def test_refined_training_points_follow_the_face_more_closely(takes: list[Take]) -> None:
+    from espace_live.face import mesh
+    from espace_live.learn.appearance import fit_appearance_codes, normalise
+    from espace_live.train import _frames, refine_points
+
+    data = [landmark_take(t) for t in takes]
+    truth = [np.load(t.path.with_suffix(".npz"))["landmarks"][:, SUBSET] for t in takes]
+    app = fit_appearance_codes(np.concatenate([d.points for d in data]),
+                               (f.image for d in data for f in _frames(d.take.path))).model
+    refined = refine_points(app, data, [d.points for d in data])
+
+    def moving_error(points: list[np.ndarray]) -> float:
+        # Against the truth, in the face's own frame, each point's constant offset removed
+        # (the landmarker's convention, which no person-specific fit can know): what is left
+        # is how the points follow the face from frame to frame.
+        sq = 0.0
+        for p, t in zip(points, truth, strict=True):
+            ok = np.isfinite(p).all(axis=(1, 2))
+            xp, _ = normalise(app, p[ok])
+            xt, _ = normalise(app, t[ok])
+            d = (xp - xt).reshape(int(ok.sum()), -1, 2)
+            sq += float(((d - d.mean(axis=0)) ** 2).sum() / ok.sum())
+        return sq
+
+    before = moving_error([d.points for d in data])
+    after = moving_error(refined)
+    assert after < 0.9 * before
+    assert mesh.SUBSET.size == refined[0].shape[1]

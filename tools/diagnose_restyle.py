@@ -16,7 +16,9 @@ frames, face-mask pixels; 1 = unchanged, 0 = the truth), this reports:
     Δy = y(truth) − y(input) through the real ``Restyler`` (its ``delta_hook`` seam), points
     injected from the ground truth (``push(points=…)``), texture strength 1 (or 0.5);
 ``ideal Δy, tracked``
-    the same Δy with the Restyler's own tracking for the input;
+    Δy = y(truth) − y(input) both by the Restyler's own tracking (the codes the model is
+    trained on: its training takes are landmarked the same way), through the Restyler
+    tracking the input;
 ``model GT points`` / ``model tracked`` / ``model auto``
     the model's Δy (``--from`` given, or ``auto``) with ground-truth points or the tracking;
 ``constant GT points`` / ``constant tracked``
@@ -26,13 +28,16 @@ and, in y space, the error of the model's and the baseline's Δy against the ide
 (Σ‖Δy − Δy_ideal‖² / Σ‖Δy_ideal‖², shape and texture blocks; 1 = the untouched face), and the
 tracking error (DESIGN §3.5: points against the input's ground truth, mesh subset, in IOD) of
 the generic landmarker and of the eigen-tracker (``Restyler(tracking="eigen")``) on the same
-frames.
+frames, split into its bias (RMS over points of each point's mean error, after the frame's pose
+is taken out) and the rest (the frame-to-frame part). The model's tracked Δy is compared with
+the tracked ideal, the ground-truth one with the ground-truth ideal.
 
 Run from a checkout (the synth extra installed)::
 
     python tools/diagnose_restyle.py                       # piper: neutral→happy, angry→neutral
     python tools/diagnose_restyle.py --pairs neutral:happy happy:angry --passages piper walrus
     python tools/diagnose_restyle.py --model DIR --cache /tmp/diag --json out.json
+    python tools/diagnose_restyle.py --tracking eigen      # the tracked variants' tracking
 
 ``--cache DIR`` keeps the rendered clips between runs (they are deterministic per seed, the
 seeds are ``bench restyle``'s). ``--quick`` skips the slower variants (auto, tracked ideal,
@@ -85,10 +90,14 @@ def clip_pair(cache: Path, passage: str, source: str, target: str) -> dict[str, 
     }
 
 
+#: The Restyler's tracking for the "tracked" variants (``--tracking``).
+TRACKING = {"tracking": "eigen"}
+
+
 def run_restyler(model: Model, frames: list[np.ndarray], *, points: np.ndarray | None = None,
                  hook: Hook | None = None, **options: Any) -> tuple[list[np.ndarray], list]:
     """The Restyler over decoded frames; returns the outputs and each pushed frame's fit."""
-    r = Restyler(model, warn=lambda _m: None, delta_hook=hook, **options)
+    r = Restyler(model, warn=lambda _m: None, delta_hook=hook, **{**TRACKING, **options})
     out: list[Frame] = []
     fits = []
     for i, img in enumerate(frames):
@@ -96,6 +105,15 @@ def run_restyler(model: Model, frames: list[np.ndarray], *, points: np.ndarray |
         fits.append(r.last_fit)
     out += r.flush()
     return [f.image for f in out], fits
+
+
+def recorder(store: dict[int, np.ndarray], ys: dict[int, np.ndarray]) -> Hook:
+    """A delta hook that keeps each frame's Δy in ``store`` and y in ``ys``, changing nothing."""
+    def hook(i: int, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
+        store[i] = dy.copy()
+        ys[i] = y.copy()
+        return dy
+    return hook
 
 
 def codes(model: Model, frames: list[np.ndarray], lm: np.ndarray) -> np.ndarray:
@@ -145,15 +163,24 @@ def y_error(recorded: dict[int, np.ndarray], ideal: Callable[[int, np.ndarray], 
 def tracking_error(fits: list, lm: np.ndarray) -> dict[str, float]:
     """Points of the fits against the ground truth, mesh subset, in IOD (frames with a fit)."""
     errs = []
+    vecs = []
     for fit, truth in zip(fits, lm, strict=True):
         if fit is None:
             continue
-        e = np.linalg.norm(fit.points - mesh.subset(truth), axis=-1) / mesh.iod(truth)
-        errs.append(e)
+        d = (fit.points - mesh.subset(truth)) / mesh.iod(truth)
+        errs.append(np.linalg.norm(d, axis=-1))
+        # The error in the face's own axes (its pose's rotation taken out), so that a point's
+        # constant bias is constant over frames.
+        rot = fit.pose[:, :2] / np.sqrt(abs(np.linalg.det(fit.pose[:, :2])))
+        vecs.append(d @ rot)
     if not errs:
         return {"mean": float("nan"), "median": float("nan"), "frames": 0}
     e = np.concatenate(errs)
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "frames": len(errs)}
+    v = np.stack(vecs)
+    bias = v.mean(axis=0)
+    return {"mean": float(e.mean()), "median": float(np.median(e)), "frames": len(errs),
+            "bias_rms": float(np.sqrt((bias ** 2).sum(-1).mean())),
+            "rest_rms": float(np.sqrt(((v - bias) ** 2).sum(-1).mean()))}
 
 
 def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
@@ -164,6 +191,9 @@ def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
     gt = mesh.subset(d["lm_in"])
     y_t = codes(model, truths, d["lm_t"])
     ks = model.appearance.Ks
+    # The truth's codes by the Restyler's own tracking (recorded through its hook).
+    y_tt: dict[int, np.ndarray] = {}
+    run_restyler(model, truths, hook=recorder({}, y_tt), style=target, source_style=source)
 
     def ratio(outs: list[np.ndarray]) -> float:
         return residual_ratio(outs, inputs, truths, masks)
@@ -171,18 +201,15 @@ def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
     def ideal(i: int, y: np.ndarray) -> np.ndarray:
         return y_t[i] - y
 
-    def ideal_hook(shape_only: bool) -> Hook:
+    def ideal_tracked(i: int, y: np.ndarray) -> np.ndarray:
+        # A frame the truth's tracking missed: no change.
+        return y_tt[i] - y if i in y_tt else np.zeros_like(y)
+
+    def ideal_hook(shape_only: bool, tracked: bool = False) -> Hook:
         def hook(i: int, y: np.ndarray, _dy: np.ndarray) -> np.ndarray:
-            dy = ideal(i, y)
+            dy = (ideal_tracked if tracked else ideal)(i, y)
             if shape_only:
                 dy[ks:] = 0
-            return dy
-        return hook
-
-    def recorder(store: dict[int, np.ndarray], ys: dict[int, np.ndarray]) -> Hook:
-        def hook(i: int, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
-            store[i] = dy.copy()
-            ys[i] = y.copy()
             return dy
         return hook
 
@@ -201,7 +228,11 @@ def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
         res["ideal Δy shape+tex ×0.5"] = ratio(run_restyler(
             model, inputs, points=gt, hook=ideal_hook(False), texture_strength=0.5, **given)[0])
         res["ideal Δy, tracked"] = ratio(run_restyler(
-            model, inputs, hook=ideal_hook(False), texture_strength=1.0, **given)[0])
+            model, inputs, hook=ideal_hook(False, tracked=True), texture_strength=1.0,
+            **given)[0])
+        res["ideal Δy shape, tracked"] = ratio(run_restyler(
+            model, inputs, hook=ideal_hook(True, tracked=True), texture_strength=1.0,
+            **given)[0])
     yerr: dict[str, dict[str, float]] = {}
     for name, opts in (("model GT points", {"points": gt}), ("model tracked", {}),
                        ("constant GT points", {"points": gt, "baseline": "constant"}),
@@ -210,7 +241,7 @@ def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
         ys: dict[int, np.ndarray] = {}
         outs, _ = run_restyler(model, inputs, hook=recorder(store, ys), **given, **opts)
         res[name] = ratio(outs)
-        yerr[name] = y_error(store, ideal, ys, ks)
+        yerr[name] = y_error(store, ideal if "points" in opts else ideal_tracked, ys, ks)
     if not quick:
         res["model auto"] = ratio(run_restyler(model, inputs, style=target,
                                                source_style="auto")[0])
@@ -260,11 +291,14 @@ def render(result: dict[str, Any]) -> str:
                  for p in pairs.values()]
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     lines += ["", "Tracking error (mesh subset, share of IOD, mean / median):", "",
-              "| clip | landmarker | eigen-tracker | eigen / landmarker |", "|---|---|---|---|"]
+              "| clip | landmarker | eigen-tracker | eigen / landmarker | bias / rest RMS "
+              "(landmarker; eigen) |", "|---|---|---|---|---|"]
     for k, t in result["tracking"].items():
-        lines.append(f"| {k} | {t['landmarks']['mean']:.4f} / {t['landmarks']['median']:.4f} | "
-                     f"{t['eigen']['mean']:.4f} / {t['eigen']['median']:.4f} | "
-                     f"{t['eigen / landmarks']:.3f} |")
+        lm, ei = t["landmarks"], t["eigen"]
+        lines.append(f"| {k} | {lm['mean']:.4f} / {lm['median']:.4f} | "
+                     f"{ei['mean']:.4f} / {ei['median']:.4f} | {t['eigen / landmarks']:.3f} | "
+                     f"{lm['bias_rms']:.4f} / {lm['rest_rms']:.4f}; "
+                     f"{ei['bias_rms']:.4f} / {ei['rest_rms']:.4f} |")
     return "\n".join(lines)
 
 
@@ -276,6 +310,8 @@ def main() -> None:
     parser.add_argument("--passages", nargs="+", default=["piper"])
     parser.add_argument("--cache", type=Path, default=None, help="keep rendered clips here")
     parser.add_argument("--quick", action="store_true", help="skip the slower variants")
+    parser.add_argument("--tracking", choices=("landmarks", "eigen"), default="eigen",
+                        help="the Restyler's tracking in the tracked variants")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     pairs = [tuple(p.split(":", 1)) for p in args.pairs]
@@ -283,6 +319,7 @@ def main() -> None:
         if len(p) != 2 or any(s not in STYLES for s in p):
             raise SystemExit(f"pairs are SOURCE:TARGET of {', '.join(STYLES)}; got {':'.join(p)}")
     model = load_model(args.model)
+    TRACKING["tracking"] = args.tracking
 
     def say(m: str) -> None:
         print(m, file=sys.stderr)

@@ -438,6 +438,13 @@ def build_tracker_model(
     )
 
 
+#: The Restyler's per-frame fit from the landmarker's points, and the trainer's calibration of
+#: the residual threshold with it: two iterations at full resolution (the landmarker's points
+#: are within ≈ 1 px; more iterations moved the points no closer to the truth on the synthetic
+#: actor, and the residual separates a hidden mouth from a clear face as well).
+JUDGE_ITERATIONS: tuple[int, int, int] = (0, 0, 2)
+
+
 @dataclass(frozen=True)
 class Fit:
     """One frame's fit.
