@@ -54,9 +54,10 @@ VERIFY_FRAMES = 8
 #: Frames over which the effect fades back in after a re-acquired track.
 FADE_FRAMES = 5
 #: A tracked frame whose residual exceeds this many times the track's recent median is a lost
-#: track (a hand over the mouth): measured on the synthetic actor, the residual is 5.5 median and
-#: 9.3 p99 while the face is clear, 15–17 while a hand covers the mouth.
-LOST_FACTOR = 2.0
+#: track (a hand over the mouth): measured on the synthetic actor (the short fit's residual,
+#: shipped model), 3.9 median, 8.3 p99 and 8.5 at most while the face is clear, 12–17 while a
+#: hand covers the mouth.
+LOST_FACTOR = 2.5
 #: Frames of recent residuals the lost-track test compares with.
 RESIDUAL_HISTORY = 30
 #: While the face in view is a stranger, the detector looks again every this many frames.
