@@ -34,7 +34,7 @@ from espace_live.face.warp import (
 
 #: Ring anchors: this many points around the face, at this fraction of the face size outside.
 RING_POINTS = 24
-RING_MARGIN = 0.07
+RING_MARGIN = 0.06
 FEATHER = 0.06  # of the face size, in the reference frame
 
 
