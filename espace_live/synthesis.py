@@ -183,6 +183,12 @@ class Synthesizer:
         src = self.extended_points(np.asarray(src_points, np.float32), pose, self._src)
         dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst)
         box = mesh_bbox(np.vstack([src, dst]), shape=image.shape, margin=2)
+        # The warp writes only pixel centres inside its triangles, the soft mask rasterises
+        # the same mesh by its own rule: a pixel on the mesh's edge may get alpha > 0 without
+        # a warped value, and then composited a previous frame's (measured: a row below the
+        # chin off by up to 120 levels). Such pixels keep the input.
+        bx0, by0, bx1, by1 = box
+        self._warped[by0:by1, bx0:bx1] = image[by0:by1, bx0:bx1]
         warp_piecewise_affine(image, src, dst, self.mesh.triangles, out=self._warped, bbox=box)
         self._darken_mouth(src, dst, box)
         if delta_texture is not None:
