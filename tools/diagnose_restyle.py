@@ -213,7 +213,7 @@ def diagnose_pair(model: Model, d: dict[str, Any], source: str, target: str, *,
             return dy
         return hook
 
-    given = {"style": target, "source_style": source}
+    given: dict[str, Any] = {"style": target, "source_style": source}
     res: dict[str, float] = {}
     res["warp truth points"] = ratio(warp_direct(model, d, texture=False, pose_normalised=False))
     res["+ truth texture"] = ratio(warp_direct(model, d, texture=True, pose_normalised=False))
@@ -263,7 +263,7 @@ def diagnose(model: Model, pairs: list[tuple[str, str]], passages: list[str], ca
                 model, d, source, target, quick=quick)
             key = f"{passage}: {source}"
             if key not in out["tracking"]:
-                trk = {}
+                trk: dict[str, Any] = {}
                 for mode in ("landmarks", "eigen"):
                     _, fits = run_restyler(model, d["inputs"], style=target, source_style=source,
                                            tracking=mode)
