@@ -32,7 +32,7 @@ import numpy as np
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.errors import UsageError
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
-from espace_live.face.tracker import EigenTracker, Fit
+from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
 from espace_live.face.warp import sample_texture
 from espace_live.learn.appearance import (
     delta_to_shape_texture,
@@ -54,9 +54,10 @@ VERIFY_FRAMES = 8
 #: Frames over which the effect fades back in after a re-acquired track.
 FADE_FRAMES = 5
 #: A tracked frame whose residual exceeds this many times the track's recent median is a lost
-#: track (a hand over the mouth): measured on the synthetic actor, the residual is 5.5 median and
-#: 9.3 p99 while the face is clear, 15–17 while a hand covers the mouth.
-LOST_FACTOR = 2.0
+#: track (a hand over the mouth): measured on the synthetic actor (the short fit's residual,
+#: shipped model), 3.9 median, 8.3 p99 and 8.5 at most while the face is clear, 12–17 while a
+#: hand covers the mouth.
+LOST_FACTOR = 2.5
 #: Frames of recent residuals the lost-track test compares with.
 RESIDUAL_HISTORY = 30
 #: While the face in view is a stranger, the detector looks again every this many frames.
@@ -122,15 +123,26 @@ class Restyler:
     texture_strength : float
         Scale of the texture part of the change, relative to ``strength`` (docs/method.md: the
         predicted texture change is noisier than the shape change; 0.5 measured best).
-    tracking : {"landmarks", "eigen"}
-        Where the face's points come from each frame: the generic landmarker in tracking mode,
-        or that refined by the eigen-tracker (the person-specific fit). Either way the
-        eigen-tracker's residual at the points decides "this person or not" and a lost track.
+    tracking : {"eigen", "landmarks"}
+        Where the face's points come from each frame: the eigen-tracker's short fit
+        (``face.tracker.JUDGE_ITERATIONS``) from the generic landmarker's points (tracking
+        mode), or the landmarker's points themselves. Either way the fit's residual decides
+        "this person or not" and a lost track (the model is trained on fitted points, so the
+        residual at the landmarker's own points rises with their misregistration).
     baseline : {None, "constant"}
         ``"constant"`` replaces the model's Δy by the difference of the styles' mean y (the
         constant-offset baseline of DESIGN §3.5), through the same synthesis.
     warn : callable, optional
         Receives one-line warnings (default: stderr).
+    delta_hook : callable, optional
+        A diagnostic seam (``tools/diagnose_restyle.py``): ``delta_hook(frame.index, y, dy)``
+        receives each restyled frame's code y (K,) and the change Δy (K,) about to be
+        synthesised (after ``strength``), and returns the Δy to synthesise instead.
+
+    Attributes
+    ----------
+    last_fit : Fit or None
+        The fit of the frame pushed last (None: no restylable face), for diagnostics.
 
     Not thread-safe: one Restyler per stream.
     """
@@ -145,9 +157,10 @@ class Restyler:
         lookahead: int | None = None,
         absolute: bool = False,
         texture_strength: float = 0.5,
-        tracking: str = "landmarks",
+        tracking: str = "eigen",
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
+        delta_hook: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.model = model if isinstance(model, Model) else load_model(model)
         m = self.model
@@ -171,6 +184,8 @@ class Restyler:
         if baseline not in (None, "constant"):
             raise UsageError(f"baseline must be None or 'constant', got {baseline!r}")
         self.baseline = baseline
+        self._delta_hook = delta_hook
+        self.last_fit: Fit | None = None
         self._face_box = np.zeros(4, np.float32)
         self.target = parse_mix(style, self.styles)
         self.auto = source_style == "auto"
@@ -196,6 +211,7 @@ class Restyler:
         self._typical_residual = float(
             training.get("tracker_residual_median", m.residual_threshold / 6.0)
         )
+        self._judge_fitted = m.manifest.get("residual_measure") == "tracker_fit"
         self._since_acquire = 0
         self._warned = False
         self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
@@ -203,13 +219,28 @@ class Restyler:
 
     # -- the public API ------------------------------------------------------------------------
 
-    def push(self, frame: Frame) -> list[Frame]:
-        """Add a frame; returns the frames now ready (empty while the look-ahead fills)."""
+    def push(self, frame: Frame, *, points: np.ndarray | None = None) -> list[Frame]:
+        """Add a frame; returns the frames now ready (empty while the look-ahead fills).
+
+        Parameters
+        ----------
+        frame : Frame
+        points : (468, 2) or (n, 2) ndarray, optional
+            A diagnostic seam: the face's points (x, y image pixels, e.g. ground truth) used
+            instead of tracking; the face is taken to be this person, with no fade-in.
+        """
         self.stats.frames += 1
         if self._identity:
             return [frame]
         t0 = time.perf_counter()
-        fit = self._track(frame.image)
+        if points is None:
+            fit = self._track(frame.image)
+        else:
+            self._ensure_tracking()
+            assert self._tracker is not None
+            fit = self._tracker.measure(frame.image, points)
+            self._since_acquire = FADE_FRAMES
+        self.last_fit = fit
         self.stats.track_s.append(time.perf_counter() - t0)
         # Nothing changes while a new face is being checked; once it is, the effect fades in.
         fade = min(1.0, self._since_acquire / FADE_FRAMES) if fit is not None else 0.0
@@ -243,7 +274,8 @@ class Restyler:
     def _ensure_tracking(self) -> None:
         if self._tracker is None:
             self._landmarker = FaceLandmarker(tracking=True, max_faces=4)
-            self._tracker = EigenTracker(self.model.tracker_model)
+            self._tracker = EigenTracker(self.model.tracker_model,
+                                         start_iterations=JUDGE_ITERATIONS)
 
     def _track(self, image: np.ndarray) -> Fit | None:
         """The face to restyle in this frame, or None (no face, a stranger, a lost track)."""
@@ -262,14 +294,26 @@ class Restyler:
         fit = self._acquire(image, faces) if self._state == "search" else self._follow(image, faces)
         if fit is None:
             return None
-        if self.tracking == "eigen":
-            fit = self._refine(image, fit)
         self._since_acquire += 1
         return fit
 
     def _measure(self, image: np.ndarray, face: Face) -> Fit:
+        """The short fit from the landmarker's points (its residual judges the face); with
+        ``tracking="landmarks"`` the face keeps the landmarker's points."""
         assert self._tracker is not None
-        return self._tracker.measure(image, face.landmarks)
+        if not self._judge_fitted:
+            # A model calibrated at the landmarker's own points (residual_measure
+            # "tracker_residual", trainers before the fitted training points): judge there.
+            at = self._tracker.measure(image, face.landmarks)
+            if self.tracking == "landmarks":
+                return at
+            fit = self._tracker.start(image, face.landmarks)
+            return fit if fit.residual < at.residual else at
+        fit = self._tracker.start(image, face.landmarks)
+        if self.tracking == "landmarks":
+            at = self._tracker.measure(image, face.landmarks)
+            fit = replace(at, residual=fit.residual)
+        return fit
 
     def _acquire(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """A face (re)appeared: take the one the model fits best, and start checking it."""
@@ -321,12 +365,6 @@ class Restyler:
                 return None  # not yet known to be this person: leave the frame alone
         return fit
 
-    def _refine(self, image: np.ndarray, fit: Fit) -> Fit:
-        """The eigen-tracker's fit from the landmarker's points, where it fits better."""
-        assert self._tracker is not None
-        refined = self._tracker.start(image, fit.points)
-        return refined if refined.residual < fit.residual else fit
-
     def _decide_person(self) -> None:
         residual = float(np.min(self._verify))
         if residual > self.model.residual_threshold:
@@ -374,6 +412,8 @@ class Restyler:
         else:
             delta, absolute = m.restyle(bundle, source, self.target)
             dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
+        if self._delta_hook is not None:
+            dy = np.asarray(self._delta_hook(entry.frame.index, y, dy), np.float32)
         self.stats.restyle_s.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
         image = self._synthesise(entry, dy)
