@@ -118,8 +118,7 @@ def take_style_tracks(take: Take, style: str) -> tuple[np.ndarray, np.ndarray, n
         emphasis=take.emphasis,
         blinks=take.blinks,
         t=take.times,
-        seed=take.seed,
-        word_times=np.array([(w[1], w[2]) for w in take.speech.words]).reshape(-1, 2),
+        words=take.speech.words,
     )
 
 

@@ -44,6 +44,10 @@ CONTROLS: tuple[str, ...] = (
     "brow_inner_raise",  # the sad brow
     "eye_close",  # upper lid down (1 closed, negative wider)
     "lower_lid_raise",  # squint
+    "cheek_raise",  # cheeks and the nasolabial region up and out (zygomaticus, without the corners)
+    "chin_raise",  # the chin boss up and the lower lip pushed up a little (mentalis: pout, doubt)
+    "nostril_flare",  # nose wings out
+    "head_pitch",  # chin up (+) / down (−) by ≈ 0.1 rad: the face's relief seen from a new angle
 )
 
 #: Lower-lip drop at ``jaw = 1``, in IOD.
@@ -266,6 +270,34 @@ def _build(
         bases["eye_close"][:, 1] += 0.85 * egap * e_up * fall_u - 0.15 * egap * e_lo * fall_l
         bases["lower_lid_raise"][:, 1] += -0.3 * egap * e_lo * fall_l
         bases["smile"][:, 1] += -0.12 * egap * e_lo * fall_l
+    # Cheeks: a broad lift of the cheek skin, most along the nasolabial fold (nose wing to the
+    # mouth corner), fading before the lower lids and the lips.
+    w_ck = np.exp(-0.5 * (((np.abs(x) - 0.45) ** 2) / 0.16**2 + ((y + 0.3) ** 2) / 0.2**2))
+    w_nl = np.exp(-0.5 * (((np.abs(x) - 0.32) ** 2) / 0.08**2 + ((y + 0.14) ** 2) / 0.12**2))
+    bases["cheek_raise"][:, 1] = (-0.06 * w_ck - 0.03 * w_nl) * (1 - 0.7 * lat_lip * w_mouth)
+    bases["cheek_raise"][:, 0] = 0.015 * sx * (w_ck + w_nl)
+    # Mentalis: the chin boss rises and the lower lip is pushed up a little (pout).
+    w_chin = np.exp(-0.5 * ((x / 0.28) ** 2 + ((y - 0.3) / 0.16) ** 2)) * low
+    bases["chin_raise"][:, 1] = -0.05 * w_chin - 0.012 * band_l * depth_l
+    bases["chin_raise"][:, 0] = -0.01 * np.clip(x / 0.3, -1, 1) * w_chin
+    # Nostrils: the alae move out and a little up.
+    w_ala = np.exp(-0.5 * (((np.abs(x) - 0.2) ** 2 + (y + 0.24) ** 2) / 0.07**2))
+    bases["nostril_flare"][:, 0] = 0.035 * sx * w_ala
+    bases["nostril_flare"][:, 1] = -0.008 * w_ala
+    # Head pitch as a face-local deformation: the camera similarity already moves the head as
+    # a whole, so a pitch shows as the relief shifting against the outline (nose and cheeks
+    # move with their depth). Depth: a dome over the face oval, the nose on it, the eye
+    # sockets in it (IOD units; 0 on the outline, where the anchors are).
+    a_x, b_y, y_c = 0.78, 0.88, -0.32
+    dome = np.sqrt(np.clip(1 - (x / a_x) ** 2 - ((y - y_c) / b_y) ** 2, 0, 1))
+    nose = 0.28 * np.exp(-0.5 * ((x / 0.1) ** 2 + ((y + 0.24) / 0.12) ** 2)) + 0.12 * np.exp(
+        -0.5 * ((x / 0.07) ** 2 + ((y + 0.45) / 0.2) ** 2)
+    )
+    sockets = sum(
+        0.1 * np.exp(-0.5 * (((x - ex_) ** 2 + (y + 0.66) ** 2) / 0.14**2)) for ex_ in (-0.5, 0.5)
+    )
+    depth = (0.45 * dome + nose - sockets) * np.clip(dome * 4, 0, 1)
+    bases["head_pitch"][:, 1] = -0.1 * depth
     stack = np.stack([bases[k] for k in CONTROLS]) * attn[None, :, None]
     rest_d *= attn[:, None]
     # Fields are in the face frame (IOD units): back to photo pixels.

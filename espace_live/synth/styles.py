@@ -22,6 +22,7 @@ which smiles at :data:`PHOTO_SMILE`.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,12 +34,14 @@ from .rig import CONTROLS
 from .speech import Speech
 
 __all__ = [
+    "CHANNELS",
     "FACE_STYLES",
     "PHOTO_SMILE",
     "STYLE_RIG_NAMES",
     "FaceStyle",
     "face_style",
     "style_tracks",
+    "word_latents",
 ]
 
 #: The photo's own smile on the absolute scale.
@@ -55,127 +58,134 @@ STYLE_RIG_NAMES: tuple[str, ...] = (
     "lower_lid_raise",
     "jaw_range",
     "press",
+    "cheek_raise",
+    "chin_raise",
+    "nostril_flare",
+    "head_pitch",
     *(f"tex_{t}" for t in TEXTURES),
 )
 
 
+#: The expression channels a style drives through :class:`FaceStyle`'s gain maps.
+CHANNELS: tuple[str, ...] = (
+    "smile",  # absolute mouth-corner level (0 = none, the photo smiles at PHOTO_SMILE)
+    "cheek",  # cheek raise (negative: the cheeks sag)
+    "brow",  # brow raise
+    "furrow",  # brows knit
+    "inner",  # inner brows up (the sad brow)
+    "eye",  # upper lid down (negative: eyes widened)
+    "lower_lid",  # squint
+    "chin",  # chin raise (mentalis)
+    "nostril",  # nostril flare
+    "pitch",  # head pitch, chin up (+) / down (−), about 0.1 rad per unit
+    "width",  # lip spread around the speech's own
+)
+
+
+def _gains(**kw: float) -> tuple[tuple[str, float], ...]:
+    bad = set(kw) - set(CHANNELS)
+    if bad:
+        raise ValueError(f"unknown channels {sorted(bad)}")
+    return tuple(sorted(kw.items()))
+
+
 @dataclass(frozen=True)
 class FaceStyle:
-    """Base levels of one facial style (see the module docstring for the modulations)."""
+    """One facial style: per-channel gains of the shared signals, and its speech interplay.
 
-    smile: float = 0.0
-    smile_pause: float = 0.0  # extra smile between words
+    Every channel of :data:`CHANNELS` is, per frame,
+    ``level·E + word·G + word2·H + flash·(E − 1) + emph·stress + pause·between`` plus the
+    content interactions of :func:`style_tracks`, where ``E`` (mean 1), ``G`` and ``H`` (zero
+    mean) are the per-word latents of the passage (:func:`word_latents`, shared by every style), ``stress``
+    the pulses on stressed syllables and ``between`` the pauses between words.
+    """
+
+    level: tuple[tuple[str, float], ...] = ()
+    word: tuple[tuple[str, float], ...] = ()
+    word2: tuple[tuple[str, float], ...] = ()
+    flash: tuple[tuple[str, float], ...] = ()
+    emph: tuple[tuple[str, float], ...] = ()
+    pause: tuple[tuple[str, float], ...] = ()
     smile_round: float = 0.6  # share of the smile lost at full rounding
-    upper_lip_raise: float = 0.0
-    brow_raise: float = 0.0
-    brow_emph: float = 0.0  # extra brow raise on stressed syllables
-    brow_furrow: float = 0.0
-    furrow_emph: float = 0.0
-    brow_inner_raise: float = 0.0
-    inner_emph: float = 0.0  # extra inner-brow raise on stressed syllables
-    eye_close: float = 0.0
-    eye_emph: float = 0.0  # extra eye closing (negative: widening) on stressed syllables
-    lower_lid: float = 0.0
+    upper_lip_raise: float = 0.0  # teeth shown as the mouth opens
     jaw_range: float = 1.0
-    press: float = 0.5  # lip press at full closure (at least 0.5)
-    drift: float = 0.2  # depth of the slow intensity envelope (0..1)
-    smile_emph: float = 0.0  # extra smile on stressed syllables
-    articulation: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # jaw width round prot
-    word_shape: float = 1.2  # gamma shape of the per-word intensity (0: none)
-    corner_word: float = 0.0  # sd of the per-word mouth-corner gesture (smile scale)
-    width_word: float = 0.0  # sd of the per-word lip spread gesture
-    brow_word: float = 0.0  # sd of the per-word brow gesture (raise, knit or inner raise)
-    width_emph: float = 0.0  # lip spread on stressed syllables
     jaw_base: float = 0.0  # jaw drop held throughout (the mouth hangs open)
-    smile_max: float = 0.0  # highest smile of a style that barely smiles (smile <= 0.5)
+    press: float = 0.5  # lip press at full closure (at least 0.5)
+    chin_closure: float = 0.0  # chin raise on closures (the lips pressed by the mentalis)
+    brow_jaw: float = 0.0  # brow raise per unit of jaw opening (surprise opens the face)
+    articulation: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # jaw width round prot
+    smile_max: float = 2.4  # highest smile the style reaches (a frowning one: 0)
     smile_min: float = -0.3  # deepest frown (corners down) the style reaches
     textures: tuple[float, ...] = (0.0,) * len(TEXTURES)
+
+    def gain(self, kind: str, channel: str) -> float:
+        """The gain of ``channel`` in the map ``kind`` (level, word, word2, flash, emph, pause)."""
+        return dict(getattr(self, kind)).get(channel, 0.0)
 
 
 # textures: blush, redness, pallor, furrows, nasolabial, forehead
 FACE_STYLES: dict[str, FaceStyle] = {
+    # Neutral shows what the speaker makes of each word with small brow flashes, nods and lip
+    # spread, so the per-word latents can be read from a neutral face too.
     "neutral": FaceStyle(
-        brow_raise=0.1,
-        brow_emph=0.3,
-        drift=0.15,
-        word_shape=0.0,
-        corner_word=0.45,
-        width_word=0.15,
+        level=_gains(brow=0.1),
+        word=_gains(brow=0.25, pitch=0.35),
+        word2=_gains(smile=-0.3, width=0.15),
+        flash=_gains(brow=0.45, pitch=-0.3, eye=-0.15),
+        emph=_gains(brow=0.3, pitch=-0.25),
         smile_max=0.45,
-        brow_word=0.25,
     ),
     "happy": FaceStyle(
-        smile=1.2,
-        smile_pause=0.7,
+        level=_gains(smile=0.75, cheek=0.5, brow=0.2, lower_lid=0.3, pitch=0.1),
+        word=_gains(smile=0.5, brow=-0.25, cheek=0.4, pitch=-0.3),
+        word2=_gains(width=0.2, pitch=0.3),
+        emph=_gains(smile=1.6, brow=1.2, cheek=0.8, pitch=0.7),
+        pause=_gains(smile=1.0, cheek=0.6),
         smile_round=0.9,
-        smile_emph=1.4,
         upper_lip_raise=1.0,
-        brow_raise=0.3,
-        brow_emph=1.2,
-        lower_lid=0.3,
         jaw_range=0.95,
-        press=0.5,
-        drift=0.3,
         articulation=(1.0, 1.5, 0.7, 0.8),
-        corner_word=0.35,
-        width_word=0.15,
-        brow_word=0.25,
         textures=(1.0, 0.0, 0.0, 0.0, 0.5, 0.0),
     ),
     "angry": FaceStyle(
-        smile=-0.45,
-        smile_emph=-1.6,
+        level=_gains(smile=-0.3, furrow=0.7, lower_lid=1.0, nostril=0.6, chin=0.3, pitch=-0.3,
+                     cheek=0.2),
+        word=_gains(furrow=0.4, nostril=0.5, pitch=-0.6, chin=0.4),
+        word2=_gains(smile=-0.2, width=0.15, nostril=0.3, cheek=0.3),
+        emph=_gains(smile=-1.6, furrow=3.2, nostril=1.2, pitch=-0.8, width=0.3),
         upper_lip_raise=0.5,
-        brow_furrow=0.7,
-        furrow_emph=3.2,
-        lower_lid=1.0,
         jaw_range=0.7,
         press=1.0,
-        drift=0.3,
+        chin_closure=0.8,
         articulation=(1.0, 1.3, 1.15, 1.2),
-        corner_word=0.35,
-        width_word=0.15,
-        width_emph=0.3,
-        brow_word=0.3,
+        smile_max=0.0,
         smile_min=-0.45,
         textures=(0.0, 1.0, 0.0, 1.0, 0.0, 0.0),
     ),
     "sad": FaceStyle(
-        smile=-0.5,
-        smile_emph=-0.6,
-        brow_raise=0.1,
-        brow_emph=0.3,
-        brow_inner_raise=1.0,
-        inner_emph=1.8,
-        eye_close=0.55,
-        eye_emph=0.4,
+        level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.35,
+                     cheek=-0.4),
+        word=_gains(inner=0.55, chin=0.6, pitch=-0.9, cheek=-0.4),
+        word2=_gains(smile=0.25, width=0.2, eye=0.25, pitch=0.4),
+        emph=_gains(smile=-0.6, brow=0.3, inner=1.8, eye=0.4),
+        pause=_gains(smile=-0.2, chin=0.7, pitch=-0.8),
         jaw_range=0.5,
-        press=0.5,
-        drift=0.3,
         articulation=(1.0, 0.6, 0.6, 0.6),
-        word_shape=1.0,
-        corner_word=0.35,
-        width_word=0.2,
-        brow_word=0.25,
+        smile_max=0.0,
         smile_min=-0.6,
         textures=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     ),
     "surprised": FaceStyle(
-        smile=0.1,
-        smile_max=0.5,
-        brow_raise=0.8,
-        brow_emph=2.6,
-        eye_close=-0.6,
-        eye_emph=-0.8,
+        level=_gains(smile=0.1, brow=0.8, eye=-0.6, pitch=0.2, cheek=-0.2),
+        word=_gains(brow=-0.7, eye=0.35, cheek=-0.3),
+        word2=_gains(pitch=-0.8, smile=0.4, width=0.3),
+        flash=_gains(pitch=0.7),
+        emph=_gains(brow=2.6, eye=-0.8, width=0.4, pitch=0.6),
         jaw_range=1.5,
-        press=0.5,
-        drift=0.3,
-        articulation=(1.0, 1.0, 1.25, 1.2),
-        corner_word=0.5,
-        width_word=0.2,
-        width_emph=0.4,
-        brow_word=0.3,
         jaw_base=0.02,
+        brow_jaw=1.5,
+        articulation=(1.0, 1.0, 1.25, 1.2),
+        smile_max=0.5,
         textures=(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
     ),
 }
@@ -200,15 +210,6 @@ def _smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
     return np.convolve(np.pad(x, r, mode="edge"), k, mode="valid")
 
 
-def _envelope(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A smooth zero-mean process of unit-ish sd (a few slow sinusoids)."""
-    f = rng.uniform(0.08, 0.45, 4)
-    ph = rng.uniform(0, 2 * np.pi, 4)
-    a = rng.uniform(0.6, 1.0, 4)
-    z = (a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(0)
-    return z / np.sqrt(0.5 * (a**2).sum())
-
-
 def blink_track(t: np.ndarray, *, seed: int) -> np.ndarray:
     """Eye closure of blinks (0..1) at times ``t`` (s): every 2–6 s, ≈ 0.2 s long."""
     rng = np.random.default_rng([int(seed), 0xB11])
@@ -226,28 +227,38 @@ def blink_track(t: np.ndarray, *, seed: int) -> np.ndarray:
     return out
 
 
-def word_intensity(
-    word_times: np.ndarray, t: np.ndarray, rng: np.random.Generator, *, shape: float, fps: float
-) -> np.ndarray:
-    """(T,) expression intensity drawn per word from a gamma of mean 1, held through the word
-    (and to the middle of the gaps around it), smoothed over ≈ 0.1 s."""
-    wt = np.asarray(word_times, np.float64).reshape(-1, 2)
-    vals = rng.gamma(shape, 1.0 / shape, len(wt))
-    mids = 0.5 * (wt[1:, 0] + wt[:-1, 1])
-    return _smooth(np.minimum(vals, 2.0)[np.searchsorted(mids, t)], 0.1 * fps)
+def _word_seed(text: str, index: int) -> list[int]:
+    return [zlib.crc32(text.strip().lower().encode()), int(index), 0x5EED]
 
 
-def word_gesture(
-    word_times: np.ndarray, t: np.ndarray, rng: np.random.Generator, *, fps: float
-) -> np.ndarray:
-    """(T,) zero-mean gesture drawn per word from a unit normal, held through the word, eased
-    over ≈ 0.12 s (a face moves its mouth corners and lips word by word, not only per style)."""
-    wt = np.asarray(word_times, np.float64).reshape(-1, 2)
-    vals = np.clip(rng.standard_normal(len(wt)), -2.0, 2.0)
-    if len(wt) == 0:
-        return np.zeros(len(t))
-    mids = 0.5 * (wt[1:, 0] + wt[:-1, 1])
-    return _smooth(vals[np.searchsorted(mids, t)], 0.12 * fps)
+def word_latents(
+    words: Sequence[tuple[str, float, float]], t: np.ndarray, *, fps: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-word latents of a passage: what the speaker makes of each word, as (T,) tracks.
+
+    Each word's three are drawn from a generator seeded by the word's text and its index in the
+    passage, never by the style or the clip seed, so every take of a passage (in any style, any
+    seed) and every ``--as`` rendering shares them word for word; each style then expresses
+    them its own way (:class:`FaceStyle`). Held through the word and to the middle of the
+    gaps around it, eased over ≈ 0.12 s.
+
+    Returns
+    -------
+    intensity : (T,) ndarray
+        Log-normal, mean ≈ 1, within 0.35..1.9: how strongly the word is acted.
+    gesture, gesture2 : (T,) ndarray
+        Unit normals within ±2: two independent directions of the word's own gestures.
+    """
+    if len(words) == 0:
+        return np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t))
+    vals = np.empty((len(words), 3))
+    for i, (w, _, _) in enumerate(words):
+        z = np.random.default_rng(_word_seed(w, i)).standard_normal(3)
+        vals[i] = np.clip(np.exp(0.75 * z[0] - 0.28), 0.2, 2.2), *np.clip(z[1:], -2.0, 2.0)
+    wt = np.array([(a, b) for _, a, b in words], np.float64)
+    idx = np.searchsorted(0.5 * (wt[1:, 0] + wt[:-1, 1]), t)
+    e, g, h = (_smooth(vals[idx, j], 0.12 * fps) for j in range(3))
+    return e, g, h
 
 
 def speech_context(speech: Speech, t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -281,10 +292,12 @@ def style_tracks(
     emphasis: np.ndarray,
     blinks: np.ndarray,
     t: np.ndarray,
-    seed: int,
-    word_times: np.ndarray | None = None,
+    words: Sequence[tuple[str, float, float]] = (),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame rig controls, texture weights and sidecar style columns for a style.
+
+    Deterministic in the speech: the same words, timing and speech rig give the same tracks in
+    every clip (the clip seed only enters through the blinks).
 
     Parameters
     ----------
@@ -295,12 +308,10 @@ def style_tracks(
     between, emphasis, blinks : (T,) ndarray
         From :func:`speech_context` and :func:`blink_track`.
     t : (T,) ndarray
-        Frame times in seconds (for the intensity envelope).
-    seed : int
-        Clip seed (with the style name, seeds the envelope and the per-word intensities).
-    word_times : (W, 2) ndarray, optional
-        Word spans in seconds: the expression's intensity is drawn per word (gamma, mean 1),
-        so it flares on some words and fades on others, as acted expressions do.
+        Frame times in seconds.
+    words : sequence of (str, float, float)
+        The speech's words and spans in seconds (:attr:`Speech.words`): the per-word latents
+        (:func:`word_latents`) come from them.
 
     Returns
     -------
@@ -311,76 +322,58 @@ def style_tracks(
     style_rig : (T, len(STYLE_RIG_NAMES)) float32 ndarray
     """
     st = face_style(name)
-    rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
-    # Expressions come and go: a bounded slow envelope around 1.
-    e = np.clip(1.0 + 2.0 * st.drift * _envelope(t, rng), 0.3, 2.0)
     fps = 1.0 / max(float(np.median(np.diff(t))), 1e-6) if len(t) > 1 else 30.0
-    words = np.zeros((0, 2)) if word_times is None else np.asarray(word_times, np.float64)
-    has_words = len(words) > 0
-    if has_words and st.word_shape > 0:
-        e = e * word_intensity(words, t, rng, shape=st.word_shape, fps=fps)
-    e = np.clip(e, 0.2, 1.7)
+    e, g, h = word_latents(words, t, fps=fps)
     col = {n: speech_rig[:, i].astype(np.float64) for i, n in enumerate(speech_names)}
     jaw, width, rnd = col["jaw"], col["lip_width"], col["rounding"]
     prot, clo, llt = col["protrusion"], col["closure"], col["lower_lip_teeth"]
-    jaw_range = st.jaw_range * st.articulation[0] * np.exp(0.3 * st.drift * _envelope(t, rng))
-    # Word-by-word gestures of the mouth corners and the lip spread, each style its own draw:
-    # the difference between two styles then changes with every word, not only in level.
-    corner_g = np.zeros(len(t))
-    width_g = np.zeros(len(t))
-    brow_g = np.zeros(len(t))
-    if has_words:
-        corner_g = word_gesture(words, t, rng, fps=fps)
-        width_g = word_gesture(words, t, rng, fps=fps)
-        brow_g = word_gesture(words, t, rng, fps=fps)
     stress = emphasis - emphasis.mean()
+    ch = {
+        c: st.gain("level", c) * e
+        + st.gain("word", c) * g
+        + st.gain("word2", c) * h
+        + st.gain("flash", c) * (e - 1.0)
+        + st.gain("emph", c) * stress
+        + st.gain("pause", c) * between
+        for c in CHANNELS
+    }
+    # Anger's and sadness's frown deepens with the word's intensity, too (level·E above);
+    # the jaw's range is the style's, scaled by how hard the word is acted.
+    jaw_range = st.jaw_range * st.articulation[0] * (1.0 + 0.25 * (e - 1.0) * np.sign(
+        st.jaw_range - 1.0))
     jaw_eff = jaw * jaw_range + st.jaw_base
     # Hyper- or hypo-articulation of the lips: the style scales their speech movements.
     width = 0.5 + (width - 0.5) * st.articulation[1]
-    width = np.clip(width + st.width_word * width_g + st.width_emph * stress, 0.0, 1.0)
+    width = np.clip(width + ch["width"], 0.0, 1.0)
     rnd = np.clip(rnd * st.articulation[2], 0, 1)
     prot = np.clip(prot * st.articulation[3], 0, 1)
     narrowing = np.clip(1 - st.smile_round * np.clip(rnd + 0.5 * prot, 0, 1), 0, 1)
-    # Bilabial closures press the lips together against the smile (orbicularis oris).
+    # Bilabial closures press the lips together against the smile and the frown alike.
     relax = 1.0 - 0.35 * clo
-    # Stress moves the corners around the style's level (up in joy, down in anger).
-    smile = (
-        st.smile * e
-        + st.smile_pause * between * e
-        + st.smile_emph * stress
-        + st.corner_word * corner_g
-    )
-    # (A frown gives way as the lips press together, too.)
-    smile = smile * relax * (narrowing if st.smile > 0 else 1.0)
+    smile = ch["smile"] * relax * (narrowing if st.gain("level", "smile") > 0.5 else 1.0)
     # The teeth show more as the mouth opens, and not on closures, f/v or rounding.
     opening = np.clip(jaw / 0.3, 0, 1)
     ulr = st.upper_lip_raise * opening * (1 - clo) * (1 - llt) * (1 - 0.6 * rnd)
-    # Gestures on stressed syllables move around the style's level (brow flashes and knits).
-    # The per-word brow gesture goes to the style's own brow action.
-    g_brow = st.brow_word * brow_g
-    brow = st.brow_raise * e + st.brow_emph * stress
-    furrow = st.brow_furrow * e + st.furrow_emph * stress
-    inner = st.brow_inner_raise * e + st.inner_emph * stress
-    if st.brow_inner_raise > 0:
-        inner = inner + g_brow
-    elif st.brow_furrow > 0:
-        furrow = furrow + g_brow
-    else:
-        brow = brow + g_brow
-    lid = st.eye_close * e + st.eye_emph * stress
+    # Cheeks follow the smile's narrowing on rounded vowels as the corners do.
+    cheek = ch["cheek"] * (narrowing if ch["cheek"].mean() > 0 else 1.0)
+    brow = ch["brow"] + st.brow_jaw * np.clip(jaw_eff - st.jaw_base, 0, None)
+    # The mentalis presses the lips on closures (anger) but lets the jaw open on vowels.
+    chin = (ch["chin"] + st.chin_closure * clo) * (1 - np.clip(jaw / 0.4, 0, 1))
+    lid = ch["eye"]
     eye = np.clip(lid + blinks * (1 - lid), -0.8, 1.0)
-    lower_lid = st.lower_lid * e
     press = clo * max(st.press, 0.5)
     # Keep every expression within what the face can do.
-    # A frowning style never smiles (a neutral one barely): stress and word gestures deepen its
-    # corners and lift them no further than smile_max; the frown stays within smile_min.
-    smile = np.clip(smile, st.smile_min, 2.4 if st.smile > 0.5 else st.smile_max)
+    smile = np.clip(smile, st.smile_min, st.smile_max)
     ulr = np.clip(ulr, 0.0, 1.2)
     brow = np.clip(brow, -0.3, 1.2)
-    furrow = np.clip(furrow, 0.0, 1.4)
-    inner = np.clip(inner, 0.0, 1.2)
+    furrow = np.clip(ch["furrow"], 0.0, 1.4)
+    inner = np.clip(ch["inner"], 0.0, 1.2)
     eye = np.clip(eye, -0.6, 1.0)
-    lower_lid = np.clip(lower_lid, 0.0, 1.0)
+    lower_lid = np.clip(ch["lower_lid"], 0.0, 1.0)
+    cheek = np.clip(cheek, -0.6, 1.2)
+    chin = np.clip(chin, 0.0, 1.2)
+    nostril = np.clip(ch["nostril"], 0.0, 1.3)
+    pitch = np.clip(ch["pitch"], -1.2, 1.0)
     k = {c: np.zeros(len(t)) for c in CONTROLS}
     k["jaw"] = jaw_eff
     k["lip_close"] = jaw_eff * clo
@@ -396,14 +389,23 @@ def style_tracks(
     k["brow_inner_raise"] = inner
     k["eye_close"] = eye
     k["lower_lid_raise"] = lower_lid
+    k["cheek_raise"] = cheek
+    k["chin_raise"] = chin
+    k["nostril_flare"] = nostril
+    k["head_pitch"] = pitch
     controls = np.stack([k[c] for c in CONTROLS], 1).astype(np.float32)
-    tex = np.asarray(st.textures, np.float64)[None, :] * np.minimum(e, 1.3)[:, None]
+    tex = np.asarray(st.textures, np.float64)[None, :] * np.clip(e, 0.5, 1.3)[:, None]
     # Smile folds deepen with the smile itself.
-    if st.smile > 0:
-        tex[:, TEXTURES.index("nasolabial")] *= np.clip(smile / st.smile, 0, 1.5)
+    level = st.gain("level", "smile")
+    if level > 0:
+        tex[:, TEXTURES.index("nasolabial")] *= np.clip(smile / level, 0, 1.5)
     style_rig = np.concatenate(
         [
-            np.stack([smile, ulr, brow, furrow, inner, eye, lower_lid, jaw_range, press], 1),
+            np.stack(
+                [smile, ulr, brow, furrow, inner, eye, lower_lid, jaw_range, press, cheek, chin,
+                 nostril, pitch],
+                1,
+            ),
             tex,
         ],
         axis=1,
