@@ -164,8 +164,8 @@ FACE_STYLES: dict[str, FaceStyle] = {
     ),
     "sad": FaceStyle(
         level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.35,
-                     cheek=-0.4),
-        word=_gains(inner=0.55, chin=0.6, pitch=-0.9, cheek=-0.4),
+                     cheek=-0.2),
+        word=_gains(inner=0.55, chin=0.6, pitch=-1.0, cheek=-0.15),
         word2=_gains(smile=0.25, width=0.2, eye=0.25, pitch=0.4),
         emph=_gains(smile=-0.6, brow=0.3, inner=1.8, eye=0.4),
         pause=_gains(smile=-0.2, chin=0.7, pitch=-0.8),
@@ -370,7 +370,7 @@ def style_tracks(
     inner = np.clip(ch["inner"], 0.0, 1.2)
     eye = np.clip(eye, -0.6, 1.0)
     lower_lid = np.clip(ch["lower_lid"], 0.0, 1.0)
-    cheek = np.clip(cheek, -0.6, 1.2)
+    cheek = np.clip(cheek, -0.3, 1.2)
     chin = np.clip(chin, 0.0, 1.2)
     nostril = np.clip(ch["nostril"], 0.0, 1.3)
     pitch = np.clip(ch["pitch"], -1.2, 1.0)
