@@ -76,6 +76,11 @@ def test_smile_raises_and_widens_the_corners(rig) -> None:
         dict(jaw=0.8, rounding=1.0, protrusion=1.0, smile=-1.5, brow_furrow=1.4, press=1.0),
         dict(jaw=0.1, lip_teeth=1.0, brow_inner_raise=1.4, eye_close=1.0, lower_lid_raise=1.0),
         dict(jaw=0.3, lip_close=0.3, lip_width=0.3, smile=0.6, press=1.0),
+        dict(jaw=0.45, smile=0.9, cheek_raise=1.2, head_pitch=1.0, brow_raise=1.2),
+        dict(jaw=0.05, lip_close=0.05, press=1.0, chin_raise=1.2, nostril_flare=1.3,
+             brow_furrow=1.4, lower_lid_raise=1.0, head_pitch=-1.2, smile=-1.95),
+        dict(jaw=0.2, smile=-2.1, cheek_raise=-0.3, chin_raise=1.2, head_pitch=-1.2,
+             brow_inner_raise=1.2, eye_close=1.0),
     ],
 )
 def test_extreme_controls_fold_no_triangle(rig, kw) -> None:
@@ -98,6 +103,12 @@ def test_extreme_controls_fold_no_triangle(rig, kw) -> None:
         dict(brow_furrow=1.4, lower_lid_raise=1.0),
         dict(brow_inner_raise=1.4, eye_close=1.0),
         dict(lip_teeth=1.0, upper_lip_raise=1.2),
+        dict(cheek_raise=1.2),
+        dict(cheek_raise=-0.3, smile=-2.1),
+        dict(chin_raise=1.2, press=1.0, lip_close=0.06, jaw=0.06),
+        dict(nostril_flare=1.3),
+        dict(head_pitch=1.0),
+        dict(head_pitch=-1.2),
     ],
 )
 def test_single_gestures_fold_nothing(rig, kw) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import pytest
 
 pytest.importorskip("skimage")
@@ -66,8 +67,7 @@ def test_style_is_not_a_constant_offset(alice) -> None:
             iod=rig.iod,
         )
         assert r["mean_energy_share"] <= 0.6, (a, b, r)
-        # The issue asks for 5 % IOD; neutral–angry reaches ≈ 4.3 % (see docs/synth.md).
-        assert r["rms_iod"] >= 0.04, (a, b, r)
+        assert r["rms_iod"] >= 0.05, (a, b, r)
 
 
 def test_blinks_are_shared_and_expressions_vary(alice) -> None:
@@ -99,8 +99,7 @@ def test_every_style_pair_differs_in_time_and_tempo(alice_all) -> None:
             shapes[b], tb.plan.camera, tb.content_time, iod=rig.iod,
         )  # fmt: skip
         assert r["mean_energy_share"] <= 0.6, (a, b, r)
-        # 5 % IOD is reached by 6 of 10 pairs; neutral–sad is the lowest (≈ 3.4 %).
-        assert r["rms_iod"] >= 0.03, (a, b, r)
+        assert r["rms_iod"] >= 0.05, (a, b, r)
         # Tempo differs in more than scale (issue 4 asks for 3 frames).
         err = measure.linear_stretch_error(ta.content_time, tb.content_time, ta.fps)
         assert err >= 3.0, (a, b, err)
@@ -113,3 +112,48 @@ def test_word_gestures_move_the_corners_of_a_frowning_style(alice_all) -> None:
     assert smile.max() <= 1e-6  # sadness never smiles
     speaking = take.between < 0.2
     assert smile[speaking].std() > 0.12  # but its corners move word by word
+
+
+def test_word_latents_belong_to_the_passage_not_the_style_or_seed(alice_all) -> None:
+    from espace_live.synth.styles import word_latents
+
+    per_word = []
+    for take in alice_all.values():
+        words = take.speech.words
+        mids = np.array([0.5 * (a + b) for _, a, b in words])
+        # Sample at word centres on a fine grid so the easing between words does not enter.
+        e, g, h = word_latents(words, mids, fps=1000.0)
+        per_word.append(np.stack([e, g, h], 1))
+    for other in per_word[1:]:
+        np.testing.assert_allclose(other, per_word[0], atol=1e-9)
+    e = per_word[0][:, 0]
+    assert 0.7 < e.mean() < 1.3 and e.std() > 0.3  # words are acted with different strength
+
+
+def test_the_style_difference_follows_the_content_not_the_seed() -> None:
+    """Two takes of one passage in one style, different seeds (their own prosody, camera and
+    blinks), differ far less at equal content time than two styles do: what a style does with
+    a passage is a function of the passage, which a model can learn."""
+    from espace_live.bench.bench_synth import _shapes
+
+    rig = load_rig()
+    a = make_take(style="sad", passage="alice", seed=0)
+    b = make_take(style="sad", passage="alice", seed=5)
+    n = make_take(style="neutral", passage="alice", seed=5)
+    sa, sb, sn = _shapes(a, "sad"), _shapes(b, "sad"), _shapes(n, "neutral")
+    same = measure.offset_share(sa, a.plan.camera, a.content_time, sb, b.plan.camera,
+                                b.content_time, iod=rig.iod)["rms_iod"]
+    other = measure.offset_share(sa, a.plan.camera, a.content_time, sn, n.plan.camera,
+                                 n.content_time, iod=rig.iod)["rms_iod"]
+    assert same < 0.4 * other, (same, other)
+
+
+def test_anger_raises_the_chin_on_closures_and_sadness_hangs_the_head_in_pauses(alice_all) -> None:
+    take = alice_all["sad"]
+    clo = take.speech_rig[:, take.speech_names.index("closure")] > 0.9
+    a, _, _ = _tracks(take, "angry")
+    chin = CONTROLS.index("chin_raise")
+    assert a[clo, chin].mean() > 1.5 * a[~clo, chin].mean()
+    s, _, _ = _tracks(take, "sad")
+    pitch = CONTROLS.index("head_pitch")
+    assert s[take.between > 0.8, pitch].mean() < s[take.between < 0.2, pitch].mean() - 0.2

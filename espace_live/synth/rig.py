@@ -276,10 +276,15 @@ def _build(
     w_nl = np.exp(-0.5 * (((np.abs(x) - 0.32) ** 2) / 0.08**2 + ((y + 0.14) ** 2) / 0.12**2))
     bases["cheek_raise"][:, 1] = (-0.06 * w_ck - 0.03 * w_nl) * (1 - 0.7 * lat_lip * w_mouth)
     bases["cheek_raise"][:, 0] = 0.015 * sx * (w_ck + w_nl)
-    # Mentalis: the chin boss rises and the lower lip is pushed up a little (pout).
-    w_chin = np.exp(-0.5 * ((x / 0.28) ** 2 + ((y - 0.3) / 0.16) ** 2)) * low
-    bases["chin_raise"][:, 1] = -0.05 * w_chin - 0.012 * band_l * depth_l
-    bases["chin_raise"][:, 0] = -0.01 * np.clip(x / 0.3, -1, 1) * w_chin
+    # Mentalis: the chin boss rises and pushes both lips up as one block (the pout), so no lip
+    # is squeezed against a press; the skin above the lip and below the chin takes it up.
+    lat_m = np.exp(-0.5 * (np.maximum(np.abs(x) - 0.25, 0.0) / 0.12) ** 2)
+    vert_m = np.exp(-0.5 * (np.maximum(-0.12 - y, 0.0) / 0.08) ** 2) * np.exp(
+        -0.5 * (np.maximum(y - 0.3, 0.0) / 0.15) ** 2
+    )
+    w_boss = np.exp(-0.5 * ((x / 0.2) ** 2 + ((y - 0.3) / 0.1) ** 2))
+    bases["chin_raise"][:, 1] = -0.035 * lat_m * vert_m - 0.02 * w_boss
+    bases["chin_raise"][:, 0] = -0.008 * np.tanh(x / 0.2) * w_boss
     # Nostrils: the alae move out and a little up.
     w_ala = np.exp(-0.5 * (((np.abs(x) - 0.2) ** 2 + (y + 0.24) ** 2) / 0.07**2))
     bases["nostril_flare"][:, 0] = 0.035 * sx * w_ala
@@ -288,7 +293,10 @@ def _build(
     # a whole, so a pitch shows as the relief shifting against the outline (nose and cheeks
     # move with their depth). Depth: a dome over the face oval, the nose on it, the eye
     # sockets in it (IOD units; 0 on the outline, where the anchors are).
-    a_x, b_y, y_c = 0.78, 0.88, -0.32
+    # The dome reaches past the hairline (the skull goes on) so the forehead does not fold
+    # under a brow raise.
+    a_x, y_c = 0.78, -0.32
+    b_y = np.where(y < y_c, 1.35, 0.88)
     dome = np.sqrt(np.clip(1 - (x / a_x) ** 2 - ((y - y_c) / b_y) ** 2, 0, 1))
     nose = 0.28 * np.exp(-0.5 * ((x / 0.1) ** 2 + ((y + 0.24) / 0.12) ** 2)) + 0.12 * np.exp(
         -0.5 * ((x / 0.07) ** 2 + ((y + 0.45) / 0.2) ** 2)

@@ -129,9 +129,9 @@ FACE_STYLES: dict[str, FaceStyle] = {
     # spread, so the per-word latents can be read from a neutral face too.
     "neutral": FaceStyle(
         level=_gains(brow=0.1),
-        word=_gains(brow=0.25, pitch=0.35),
-        word2=_gains(smile=-0.3, width=0.15),
-        flash=_gains(brow=0.45, pitch=-0.3, eye=-0.15),
+        word=_gains(brow=0.25, pitch=0.6),
+        word2=_gains(smile=-0.4, width=0.15),
+        flash=_gains(brow=0.45, pitch=0.3, eye=-0.15),
         emph=_gains(brow=0.3, pitch=-0.25),
         smile_max=0.45,
     ),
@@ -163,27 +163,26 @@ FACE_STYLES: dict[str, FaceStyle] = {
         textures=(0.0, 1.0, 0.0, 1.0, 0.0, 0.0),
     ),
     "sad": FaceStyle(
-        level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.35,
-                     cheek=-0.2),
-        word=_gains(inner=0.55, chin=0.6, pitch=-1.0, cheek=-0.15),
-        word2=_gains(smile=0.25, width=0.2, eye=0.25, pitch=0.4),
+        level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.25),
+        word=_gains(inner=0.6, chin=1.0, pitch=-0.6),
+        word2=_gains(smile=0.3, width=0.25, eye=0.35, pitch=0.25),
         emph=_gains(smile=-0.6, brow=0.3, inner=1.8, eye=0.4),
-        pause=_gains(smile=-0.2, chin=0.7, pitch=-0.8),
-        jaw_range=0.5,
+        pause=_gains(smile=-0.25, chin=1.0, pitch=-0.5),
+        jaw_range=0.6,
         articulation=(1.0, 0.6, 0.6, 0.6),
         smile_max=0.0,
         smile_min=-0.6,
         textures=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     ),
     "surprised": FaceStyle(
-        level=_gains(smile=0.1, brow=0.8, eye=-0.6, pitch=0.2, cheek=-0.2),
-        word=_gains(brow=-0.7, eye=0.35, cheek=-0.3),
-        word2=_gains(pitch=-0.8, smile=0.4, width=0.3),
+        level=_gains(smile=0.1, brow=0.7, eye=-0.6, pitch=0.2),
+        word=_gains(brow=-0.7, eye=0.35),
+        word2=_gains(pitch=-0.95, smile=0.4, width=0.3),
         flash=_gains(pitch=0.7),
-        emph=_gains(brow=2.6, eye=-0.8, width=0.4, pitch=0.6),
+        emph=_gains(brow=2.2, eye=-0.8, width=0.4, pitch=0.8),
         jaw_range=1.5,
         jaw_base=0.02,
-        brow_jaw=1.5,
+        brow_jaw=0.5,
         articulation=(1.0, 1.0, 1.25, 1.2),
         smile_max=0.5,
         textures=(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
@@ -339,7 +338,7 @@ def style_tracks(
     }
     # Anger's and sadness's frown deepens with the word's intensity, too (level·E above);
     # the jaw's range is the style's, scaled by how hard the word is acted.
-    jaw_range = st.jaw_range * st.articulation[0] * (1.0 + 0.25 * (e - 1.0) * np.sign(
+    jaw_range = st.jaw_range * st.articulation[0] * (1.0 + 0.08 * (e - 1.0) * np.sign(
         st.jaw_range - 1.0))
     jaw_eff = jaw * jaw_range + st.jaw_base
     # Hyper- or hypo-articulation of the lips: the style scales their speech movements.
@@ -368,8 +367,10 @@ def style_tracks(
     brow = np.clip(brow, -0.3, 1.2)
     furrow = np.clip(ch["furrow"], 0.0, 1.4)
     inner = np.clip(ch["inner"], 0.0, 1.2)
-    eye = np.clip(eye, -0.6, 1.0)
     lower_lid = np.clip(ch["lower_lid"], 0.0, 1.0)
+    # A blink over a squint: the lids meet, they do not cross.
+    # (the knit brows push the upper lids down as well).
+    eye = np.clip(eye, -0.6, 1.0 - 0.35 * lower_lid - 0.2 * furrow)
     cheek = np.clip(cheek, -0.3, 1.2)
     chin = np.clip(chin, 0.0, 1.2)
     nostril = np.clip(ch["nostril"], 0.0, 1.3)
