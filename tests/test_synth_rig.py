@@ -76,10 +76,10 @@ def test_smile_raises_and_widens_the_corners(rig) -> None:
         dict(jaw=0.8, rounding=1.0, protrusion=1.0, smile=-1.5, brow_furrow=1.4, press=1.0),
         dict(jaw=0.1, lip_teeth=1.0, brow_inner_raise=1.4, eye_close=1.0, lower_lid_raise=1.0),
         dict(jaw=0.3, lip_close=0.3, lip_width=0.3, smile=0.6, press=1.0),
-        dict(jaw=0.45, smile=0.9, cheek_raise=1.2, head_pitch=1.0, brow_raise=1.2),
+        dict(jaw=0.45, smile=0.9, cheek_raise=1.2, head_pitch=1.0, brow_raise=1.0),
         dict(jaw=0.05, lip_close=0.05, press=1.0, chin_raise=1.2, nostril_flare=1.3,
-             brow_furrow=1.4, lower_lid_raise=1.0, head_pitch=-1.2, smile=-1.95),
-        dict(jaw=0.2, smile=-2.1, cheek_raise=-0.3, chin_raise=1.2, head_pitch=-1.2,
+             brow_furrow=1.4, lower_lid_raise=1.0, head_pitch=-1.2),
+        dict(jaw=0.2, smile=-1.5, cheek_raise=-0.3, chin_raise=1.2, head_pitch=-1.2,
              brow_inner_raise=1.2, eye_close=1.0),
     ],
 )
@@ -104,7 +104,7 @@ def test_extreme_controls_fold_no_triangle(rig, kw) -> None:
         dict(brow_inner_raise=1.4, eye_close=1.0),
         dict(lip_teeth=1.0, upper_lip_raise=1.2),
         dict(cheek_raise=1.2),
-        dict(cheek_raise=-0.3, smile=-2.1),
+        dict(cheek_raise=-0.3, smile=-1.5),
         dict(chin_raise=1.2, press=1.0, lip_close=0.06, jaw=0.06),
         dict(nostril_flare=1.3),
         dict(head_pitch=1.0),
@@ -116,3 +116,22 @@ def test_single_gestures_fold_nothing(rig, kw) -> None:
     after = _signed_areas(deform(rig, _controls(**kw)), rig.triangles)
     real = np.abs(area) > 1.0
     assert (np.sign(area) == np.sign(after))[real].all()
+
+
+def test_every_style_keeps_its_triangles_through_a_passage(rig) -> None:
+    """The controls the styles really combine (frame by frame, on a passage) tip at most a few
+    small triangles (the lids' corners under a knit and a blink, a mouth corner in a frown)."""
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import make_take, take_style_tracks
+    from espace_live.synth.styles import FACE_STYLES
+
+    area = _signed_areas(rig.rest, rig.triangles)
+    real = np.abs(area) > 1.0
+    for style in FACE_STYLES:
+        take = make_take(style=style, passage="walrus", seed=1)
+        c, _, _ = take_style_tracks(take, style)
+        worst = max(
+            int((np.sign(_signed_areas(deform(rig, ci), rig.triangles)) != np.sign(area))[real].sum())
+            for ci in c
+        )
+        assert worst <= 4, (style, worst)

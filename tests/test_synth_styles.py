@@ -115,19 +115,16 @@ def test_word_gestures_move_the_corners_of_a_frowning_style(alice_all) -> None:
 
 
 def test_word_latents_belong_to_the_passage_not_the_style_or_seed(alice_all) -> None:
-    from espace_live.synth.styles import word_latents
+    from espace_live.synth.styles import word_values
 
-    per_word = []
-    for take in alice_all.values():
-        words = take.speech.words
-        mids = np.array([0.5 * (a + b) for _, a, b in words])
-        # Sample at word centres on a fine grid so the easing between words does not enter.
-        e, g, h = word_latents(words, mids, fps=1000.0)
-        per_word.append(np.stack([e, g, h], 1))
-    for other in per_word[1:]:
-        np.testing.assert_allclose(other, per_word[0], atol=1e-9)
-    e = per_word[0][:, 0]
+    vals = [word_values(take.speech.words) for take in alice_all.values()]
+    for other in vals[1:]:
+        np.testing.assert_array_equal(other, vals[0])
+    again = make_take(style="angry", passage="alice", seed=9)
+    np.testing.assert_array_equal(word_values(again.speech.words), vals[0])
+    e = vals[0][:, 0]
     assert 0.7 < e.mean() < 1.3 and e.std() > 0.3  # words are acted with different strength
+    assert abs(vals[0][:, 1:].mean()) < 0.4 and (vals[0][:, 1:].std(0) > 0.6).all()
 
 
 def test_the_style_difference_follows_the_content_not_the_seed() -> None:

@@ -42,6 +42,7 @@ __all__ = [
     "face_style",
     "style_tracks",
     "word_latents",
+    "word_values",
 ]
 
 #: The photo's own smile on the absolute scale.
@@ -230,6 +231,16 @@ def _word_seed(text: str, index: int) -> list[int]:
     return [zlib.crc32(text.strip().lower().encode()), int(index), 0x5EED]
 
 
+def word_values(words: Sequence[tuple[str, float, float]]) -> np.ndarray:
+    """(W, 3) per-word latents (intensity E, gestures G and H) of :func:`word_latents`, one
+    row per word, from the word's text and index only."""
+    vals = np.empty((len(words), 3))
+    for i, (w, _, _) in enumerate(words):
+        z = np.random.default_rng(_word_seed(w, i)).standard_normal(3)
+        vals[i] = np.clip(np.exp(0.75 * z[0] - 0.28), 0.2, 2.2), *np.clip(z[1:], -2.0, 2.0)
+    return vals
+
+
 def word_latents(
     words: Sequence[tuple[str, float, float]], t: np.ndarray, *, fps: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -250,10 +261,7 @@ def word_latents(
     """
     if len(words) == 0:
         return np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t))
-    vals = np.empty((len(words), 3))
-    for i, (w, _, _) in enumerate(words):
-        z = np.random.default_rng(_word_seed(w, i)).standard_normal(3)
-        vals[i] = np.clip(np.exp(0.75 * z[0] - 0.28), 0.2, 2.2), *np.clip(z[1:], -2.0, 2.0)
+    vals = word_values(words)
     wt = np.array([(a, b) for _, a, b in words], np.float64)
     idx = np.searchsorted(0.5 * (wt[1:, 0] + wt[:-1, 1]), t)
     e, g, h = (_smooth(vals[idx, j], 0.12 * fps) for j in range(3))
