@@ -130,8 +130,8 @@ def test_every_style_keeps_its_triangles_through_a_passage(rig) -> None:
     for style in FACE_STYLES:
         take = make_take(style=style, passage="walrus", seed=1)
         c, _, _ = take_style_tracks(take, style)
-        worst = max(
-            int((np.sign(_signed_areas(deform(rig, ci), rig.triangles)) != np.sign(area))[real].sum())
-            for ci in c
-        )
+        flips = [
+            np.sign(_signed_areas(deform(rig, ci), rig.triangles)) != np.sign(area) for ci in c
+        ]
+        worst = max(int(f[real].sum()) for f in flips)
         assert worst <= 4, (style, worst)

@@ -97,8 +97,9 @@ class FaceStyle:
     Every channel of :data:`CHANNELS` is, per frame,
     ``level·E + word·G + word2·H + flash·(E − 1) + emph·stress + pause·between`` plus the
     content interactions of :func:`style_tracks`, where ``E`` (mean 1), ``G`` and ``H`` (zero
-    mean) are the per-word latents of the passage (:func:`word_latents`, shared by every style), ``stress``
-    the pulses on stressed syllables and ``between`` the pauses between words.
+    mean) are the per-word latents of the passage (:func:`word_latents`, shared by every
+    style), ``stress`` the pulses on stressed syllables and ``between`` the pauses between
+    words.
     """
 
     level: tuple[tuple[str, float], ...] = ()
@@ -164,9 +165,9 @@ FACE_STYLES: dict[str, FaceStyle] = {
         textures=(0.0, 1.0, 0.0, 1.0, 0.0, 0.0),
     ),
     "sad": FaceStyle(
-        level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.25),
+        level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.5),
         word=_gains(inner=0.6, chin=1.0, pitch=-0.6),
-        word2=_gains(smile=0.3, width=0.25, eye=0.35, pitch=0.25),
+        word2=_gains(smile=0.3, width=-0.3, eye=0.35, pitch=0.25),
         emph=_gains(smile=-0.6, brow=0.3, inner=1.8, eye=0.4),
         pause=_gains(smile=-0.25, chin=1.0, pitch=-0.5),
         jaw_range=0.6,
@@ -176,7 +177,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         textures=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     ),
     "surprised": FaceStyle(
-        level=_gains(smile=0.1, brow=0.7, eye=-0.6, pitch=0.2),
+        level=_gains(smile=0.1, brow=0.7, eye=-0.6, pitch=0.35),
         word=_gains(brow=-0.7, eye=0.35),
         word2=_gains(pitch=-0.95, smile=0.4, width=0.3),
         flash=_gains(pitch=0.7),
@@ -233,11 +234,16 @@ def _word_seed(text: str, index: int) -> list[int]:
 
 def word_values(words: Sequence[tuple[str, float, float]]) -> np.ndarray:
     """(W, 3) per-word latents (intensity E, gestures G and H) of :func:`word_latents`, one
-    row per word, from the word's text and index only."""
-    vals = np.empty((len(words), 3))
-    for i, (w, _, _) in enumerate(words):
-        z = np.random.default_rng(_word_seed(w, i)).standard_normal(3)
-        vals[i] = np.clip(np.exp(0.75 * z[0] - 0.28), 0.2, 2.2), *np.clip(z[1:], -2.0, 2.0)
+    row per word, from the words' texts and indices only (standardised over the passage)."""
+    z = np.array([np.random.default_rng(_word_seed(w, i)).standard_normal(3)
+                  for i, (w, _, _) in enumerate(words)]).reshape(-1, 3)
+    if len(z) >= 3:
+        # Standardised over the passage: a short passage's few draws would otherwise leave a
+        # mean gesture, i.e. a constant offset between styles.
+        z = (z - z.mean(0)) / np.maximum(z.std(0), 1e-6)
+    vals = np.empty_like(z)
+    vals[:, 0] = np.clip(np.exp(0.75 * z[:, 0] - 0.28), 0.2, 2.2)
+    vals[:, 1:] = np.clip(z[:, 1:], -2.0, 2.0)
     return vals
 
 
@@ -378,7 +384,7 @@ def style_tracks(
     lower_lid = np.clip(ch["lower_lid"], 0.0, 1.0)
     # A blink over a squint: the lids meet, they do not cross.
     # (the knit brows push the upper lids down as well).
-    eye = np.clip(eye, -0.6, 1.0 - 0.35 * lower_lid - 0.2 * furrow)
+    eye = np.clip(eye, -0.6, 1.0 - 0.4 * lower_lid - 0.25 * furrow)
     cheek = np.clip(cheek, -0.3, 1.2)
     chin = np.clip(chin, 0.0, 1.2)
     nostril = np.clip(ch["nostril"], 0.0, 1.3)
