@@ -1,19 +1,20 @@
 """Facial styles of the synthetic actor: shape and texture, and how they play with the speech.
 
-A style is a frozen :class:`FaceStyle` of base levels. Per frame they are modulated by the
-speech and by a slow intensity envelope, as in real faces (so a style is never a constant
-offset):
+A style is a frozen :class:`FaceStyle` of gains. Per frame, every expression channel is a
+deterministic function of the passage and its speech (so a style is never a constant offset,
+and what it does with a passage can be learnt from the passage):
 
-- a smile is widest between words and in pauses and narrows on rounded vowels and protrusion;
-- the jaw's range is scaled (anger compresses it, surprise widens it), and anger presses the
-  lips on closures;
-- brows rise (happy, surprised) or knit tighter (angry) on stressed syllables;
-- the teeth-showing upper-lip raise gives way on closures and rounding;
-- every word brings its own zero-mean gesture of the mouth corners, the lip spread and the
-  brows, drawn per style, so two styles differ word by word and not by a constant offset;
-- an expression intensity envelope (a seeded smooth random process per style) varies the whole
-  expression over seconds.
+- per-word latents of the passage (:func:`word_latents`: an intensity and two gestures per
+  word, seeded by the word's text and index, shared by every style, seed and ``--as``
+  rendering), which each style expresses its own way;
+- stress pulses and the pauses between words (brow flashes, knits and nods on stressed
+  syllables; happy smiles widest between words; sadness hangs its head in pauses);
+- the speech rig: the smile narrows on rounded vowels and protrusion; the jaw's range is
+  scaled (anger compresses it, surprise widens it and lifts the brows with it); anger presses
+  the lips and raises the chin on closures; the teeth-showing upper-lip raise gives way on
+  closures, f/v and rounding.
 
+There is no per-style randomness.
 Blinks come from the clip's seed, not the style, so ``--as`` renderings blink together.
 Smile values are absolute (0 = no smile); the rig's ``smile`` control is relative to the photo,
 which smiles at :data:`PHOTO_SMILE`.
