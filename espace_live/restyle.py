@@ -42,6 +42,7 @@ from espace_live.learn.appearance import (
 )
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
+from espace_live.samples import Samples
 from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
 
 STRANGER_MESSAGE = ("this model was trained on another face: record your own takes "
@@ -68,9 +69,10 @@ STRANGER_RECHECK = 30
 class RestylerStats:
     """What a Restyler measured (seconds per frame, in push order) and its current state."""
 
-    track_s: list[float] = field(default_factory=list)
-    restyle_s: list[float] = field(default_factory=list)
-    synthesis_s: list[float] = field(default_factory=list)
+    track_s: Samples = field(default_factory=Samples)
+    restyle_s: Samples = field(default_factory=Samples)
+    synthesis_s: Samples = field(default_factory=Samples)  # warp, mouth interior, Δg
+    composite_s: Samples = field(default_factory=Samples)  # soft mask and feathered blend
     restarts: int = 0
     state: str = "search"
     source_style: str | None = None
@@ -79,14 +81,16 @@ class RestylerStats:
     restyled: int = 0
 
     def summary(self) -> dict[str, float]:
-        def pct(v: list[float], q: float) -> float:
-            return float(np.percentile(v, q) * 1000) if v else float("nan")
+        def pct(v: Samples, q: float) -> float:
+            return v.percentile_ms(q)
 
         return {
             "track_ms_p50": pct(self.track_s, 50), "track_ms_p99": pct(self.track_s, 99),
             "restyle_ms_p50": pct(self.restyle_s, 50),
             "synthesis_ms_p50": pct(self.synthesis_s, 50),
             "synthesis_ms_p99": pct(self.synthesis_s, 99),
+            "composite_ms_p50": pct(self.composite_s, 50),
+            "composite_ms_p99": pct(self.composite_s, 99),
             "restarts": self.restarts, "frames": self.frames, "restyled": self.restyled,
         }
 
@@ -269,6 +273,16 @@ class Restyler:
             out.append(self._emit())
         return out
 
+    def prepare(self) -> None:
+        """Load the landmarker and the eigen-tracker now rather than on the first frame.
+
+        Building the tracker's model takes a second or more; a live source (a camera) should
+        not wait for it with its first frames queued, so ``espace-live run`` calls this before
+        opening the input. Idempotent; nothing to do when the Restyler returns its input.
+        """
+        if not self._identity:
+            self._ensure_tracking()
+
     # -- tracking ------------------------------------------------------------------------------
 
     def _ensure_tracking(self) -> None:
@@ -417,7 +431,10 @@ class Restyler:
         self.stats.restyle_s.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
         image = self._synthesise(entry, dy)
-        self.stats.synthesis_s.append(time.perf_counter() - t1)
+        assert self._synth is not None
+        composite_s = self._synth.last_composite_s
+        self.stats.synthesis_s.append(time.perf_counter() - t1 - composite_s)
+        self.stats.composite_s.append(composite_s)
         self.stats.restyled += 1
         return replace(entry.frame, image=image)
 

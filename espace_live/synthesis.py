@@ -14,6 +14,7 @@ cavity colour in proportion to how much it was stretched.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -132,6 +133,8 @@ class Synthesizer:
         self._dst = np.zeros((len(synthesis_mesh.ref_points), 2), np.float32)
         self._src = np.zeros_like(self._dst)
         self.shape = (h, w, 3)
+        #: Seconds the last :meth:`render` spent compositing (soft mask and blend).
+        self.last_composite_s = 0.0
 
     def extended_points(self, face_points: np.ndarray, pose: np.ndarray,
                         out: np.ndarray) -> np.ndarray:
@@ -194,12 +197,14 @@ class Synthesizer:
         if delta_texture is not None:
             render_texture(self.sampler, delta_texture, dst[: self.mesh.n_face], out=self._warped,
                            mode="add", bbox=box)
+        t0 = time.perf_counter()
         warp_soft_mask(self.mesh.mask_sampler, self.mesh.soft_mask,
                        dst, out=self._alpha, bbox=box)
         if opacity < 1.0:
             x0, y0, x1, y1 = box
             self._alpha[y0:y1, x0:x1] *= np.float32(max(opacity, 0.0))
         composite(out, self._warped, self._alpha, bbox=box)
+        self.last_composite_s = time.perf_counter() - t0
         return out, box
 
     def _darken_mouth(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> None:

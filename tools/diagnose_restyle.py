@@ -59,7 +59,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from espace_live.bench.bench_restyle import STYLES, face_mask, residual_ratio  # noqa: E402
+from espace_live.bench.bench_restyle import STYLES  # noqa: E402
+from espace_live.bench.quality import face_mask, residual_ratio  # noqa: E402
 from espace_live.face import mesh  # noqa: E402
 from espace_live.face.warp import sample_texture  # noqa: E402
 from espace_live.learn.appearance import encode, normalise  # noqa: E402

@@ -113,6 +113,7 @@ def paced_run(clip: Path, tmp: Path, *, seconds: float) -> dict[str, Any]:
     sink = AvSink(str(tmp / "paced.nut"), kind="file", format="nut",
                   encoder=default_encoder("pipe", "nut"), fps=loop.video.fps)
     stage = Restyler(None, style="neutral", source_style="happy", warn=lambda _m: None)
+    stage.prepare()
     stats = pipeline.run(src, sink, stage=stage, drop="oldest")
     lat = np.asarray(stats.latency_s) * 1000
     t = np.arange(len(lat)) / 30.0

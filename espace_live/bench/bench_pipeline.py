@@ -88,11 +88,13 @@ def latency(clip: Path, tmp: Path, *, lookahead: int) -> dict[str, float]:
     from espace_live.media.sink import AvSink, default_encoder
     from espace_live.media.source import open_source
 
+    stage = _restyler(lookahead=lookahead)
+    stage.prepare()  # as `espace-live run` does before it opens a live input
     with open_source(str(clip)) as inner:
         src = PacedSource(inner)
         sink = AvSink(str(tmp / f"live{lookahead}.nut"), kind="file", format="nut",
                       encoder=default_encoder("pipe", "nut"), fps=src.video.fps)
-        stats = pipeline.run(src, sink, stage=_restyler(lookahead=lookahead), drop="oldest")
+        stats = pipeline.run(src, sink, stage=stage, drop="oldest")
     return {"p50": _pct(stats.latency_s, 50), "p99": _pct(stats.latency_s, 99),
             "dropped": stats.dropped, "frames": stats.frames_out}
 

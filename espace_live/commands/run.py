@@ -36,6 +36,7 @@ def main(args: argparse.Namespace) -> int:
                          strength=args.strength, lookahead=args.lookahead,
                          texture_strength=args.texture_strength,
                          absolute=args.absolute, warn=_notice)
+        stage.prepare()  # before the input opens: a camera's first frames must not wait
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
     timeout = args.timeout or STALL_TIMEOUT.get(in_kind)
