@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -108,14 +107,25 @@ def startup(clip: Path) -> dict[str, float]:
     assert proc.stdout is not None
     first = proc.stdout.read(1)
     first_s = time.perf_counter() - t0
-    while proc.stdout.read(1 << 16):
-        pass
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if not first or proc.returncode != 0:
+    # The child's own high-water mark (VmHWM restarts at exec; getrusage of a child forked
+    # from this large process would count the pages it shared before exec).
+    peak = _peak_rss_mib(proc.pid)
+    while proc.stdout.read(1 << 14):
+        peak = max(peak, _peak_rss_mib(proc.pid))
+    if proc.wait() != 0 or not first:
         raise RuntimeError(f"espace-live run exited with {proc.returncode}")
     return {"first_frame_s": first_s, "total_s": time.perf_counter() - t0,
-            "peak_rss_mib": usage.ru_maxrss / 1024}
+            "peak_rss_mib": peak}
+
+
+def _peak_rss_mib(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
 
 
 def _render(result: dict[str, Any]) -> str:
