@@ -9,24 +9,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from espace_live.face._warp_kernels import triangle_affines as _warp_triangle_affines
+
 
 @njit(cache=True, nogil=True)
 def triangle_affines(pts, tris, tri_inv, aff, aff32):
-    """Per triangle the affine map reference pixel → image: ``aff[t]`` (2, 3) float64, and
-    ``aff32[t]`` (6,) its float32 copy, row-major.
-
-    ``tri_inv[t, k]`` gives the barycentric weight of corner k as an affine function of the
-    reference pixel (from the texture sampler), so the map is Σ_k pts[corner k] · tri_inv[t, k].
-    """
+    """Per triangle the affine map reference pixel → image: ``aff[t]`` (2, 3) float64
+    (:func:`~espace_live.face._warp_kernels.triangle_affines`), and ``aff32[t]`` (6,) its
+    float32 copy, row-major."""
+    _warp_triangle_affines(pts, tris, tri_inv, aff)
     for t in range(tris.shape[0]):
         for j in range(2):
-            p0 = np.float64(pts[tris[t, 0], j])
-            p1 = np.float64(pts[tris[t, 1], j])
-            p2 = np.float64(pts[tris[t, 2], j])
             for c in range(3):
-                a = tri_inv[t, 0, c] * p0 + tri_inv[t, 1, c] * p1 + tri_inv[t, 2, c] * p2
-                aff[t, j, c] = a
-                aff32[t, 3 * j + c] = a
+                aff32[t, 3 * j + c] = aff[t, j, c]
 
 
 @njit(cache=True, nogil=True, fastmath=True)

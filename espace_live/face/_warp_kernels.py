@@ -195,6 +195,20 @@ def _px_sample(src, out, p, u0, v0, sx, sy, nch):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _sample_at(x, dx, dy, cx, cy, w, h, clamp):
+    """Source position ``(dx·x + cx, dy·x + cy)`` of destination column ``x`` and its top-left
+    texel; ``clamp`` keeps both inside the image."""
+    fx = np.float64(x)
+    sx = dx * fx + cx
+    sy = dy * fx + cy
+    if clamp:
+        sx = min(max(sx, 0.0), w - 1.0)
+        sy = min(max(sy, 0.0), h - 1.0)
+        return sx, sy, min(int(sx), w - 2), min(int(sy), h - 2)
+    return sx, sy, int(sx), int(sy)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _row_fixed(src, out, y, xl, xr, dx, dy, cx, cy, nch, clamp):
     """Pixels ``xl..xr-1`` of row ``y`` from ``src`` at ``(dx·x + cx, dy·x + cy)``, uint8.
 
@@ -203,17 +217,7 @@ def _row_fixed(src, out, y, xl, xr, dx, dy, cx, cy, nch, clamp):
     h = src.shape[0]
     w = src.shape[1]
     for x in range(xl, xr):
-        fx = np.float64(x)
-        sx = dx * fx + cx
-        sy = dy * fx + cy
-        if clamp:
-            sx = min(max(sx, 0.0), w - 1.0)
-            sy = min(max(sy, 0.0), h - 1.0)
-            u0 = min(int(sx), w - 2)
-            v0 = min(int(sy), h - 2)
-        else:
-            u0 = int(sx)
-            v0 = int(sy)
+        sx, sy, u0, v0 = _sample_at(x, dx, dy, cx, cy, w, h, clamp)
         _px_fixed(src, out, y, x, u0, v0, sx, sy, nch)
 
 
@@ -223,17 +227,7 @@ def _row_float(src, out, y, xl, xr, dx, dy, cx, cy, nch, add, to_u8, clamp):
     h = src.shape[0]
     w = src.shape[1]
     for x in range(xl, xr):
-        fx = np.float64(x)
-        sx = dx * fx + cx
-        sy = dy * fx + cy
-        if clamp:
-            sx = min(max(sx, 0.0), w - 1.0)
-            sy = min(max(sy, 0.0), h - 1.0)
-            u0 = min(int(sx), w - 2)
-            v0 = min(int(sy), h - 2)
-        else:
-            u0 = int(sx)
-            v0 = int(sy)
+        sx, sy, u0, v0 = _sample_at(x, dx, dy, cx, cy, w, h, clamp)
         _px_float(src, out, y, x, u0, v0, sx, sy, nch, add, to_u8)
 
 
@@ -302,8 +296,12 @@ def _densify(tex, fill, dense):
 
 
 @njit(cache=True, nogil=True)
-def _triangle_affines(pts, tris, ref_tri_inv, aff):
-    """Per triangle, the affine map reference pixel → image: ``aff[t] = (2, 3)``."""
+def triangle_affines(pts, tris, ref_tri_inv, aff):
+    """Per triangle, the affine map reference pixel → image: ``aff[t] = (2, 3)``.
+
+    ``ref_tri_inv[t, k]`` gives the barycentric weight of corner k as an affine function of the
+    reference pixel (from the texture sampler), so the map is Σ_k pts[corner k] · tri_inv[t, k].
+    """
     for t in range(tris.shape[0]):
         for j in range(2):
             p0 = np.float64(pts[tris[t, 0], j])
@@ -320,7 +318,7 @@ def _triangle_affines(pts, tris, ref_tri_inv, aff):
 @njit(cache=True, nogil=True)
 def _sample_kernel(image, pts, tris, tri_inv, tri_index, rows, cols, out):
     aff = np.empty((tris.shape[0], 2, 3))
-    _triangle_affines(pts, tris, tri_inv, aff)
+    triangle_affines(pts, tris, tri_inv, aff)
     h = image.shape[0]
     w = image.shape[1]
     clamp = np.empty(tris.shape[0], dtype=np.bool_)
