@@ -180,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--reference", metavar="STYLE")
     train.add_argument("--shape-modes", type=_int_range(1, 400), default=32)
     train.add_argument("--texture-modes", type=_int_range(1, 400), default=16)
-    train.add_argument("--content-dim", type=_int_range(1, 400), default=10)
+    train.add_argument("--content-dim", type=_int_range(1, 400), default=20)
     train.add_argument("--style-dim", type=_int_range(1, 64), default=None, metavar="I")
     train.add_argument("--bundle", type=_int_range(1, 15), default=3)
     train.add_argument("--debug", action="store_true")

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.errors import EspaceError, ModelError, UsageError
+from espace_live.face import mesh as face_mesh
 from espace_live.learn import export
 from espace_live.learn.appearance import AppearanceModel
 from espace_live.learn.bilinear import AsymmetricModel, SymmetricModel
@@ -352,6 +353,7 @@ def write_model_folder(
             "ref_shape": _f32_list(app.ref_shape),
             "ref_size": [int(app.ref_size[0]), int(app.ref_size[1])],
             "soft_mask": {"feather_px": float(soft_mask_feather_px)},
+            "pose_points": [int(v) for v in app.pose_points],
         },
         "colour": {"order": "RGB", "range": [0, 255]},
         "appearance": {
@@ -715,6 +717,18 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     )
 
 
+def _pose_points(mesh: Mapping[str, Any], subset: np.ndarray) -> tuple[int, ...]:
+    """The manifest's pose points (models trained before they were recorded: the legacy set)."""
+    raw = mesh.get("pose_points", list(face_mesh.LEGACY_RIGID_468))
+    ok = isinstance(raw, list) and all(isinstance(v, int) and not isinstance(v, bool)
+                                       for v in raw)
+    points = tuple(raw) if ok else ()
+    if len(set(points) & {int(v) for v in subset}) < 3:
+        raise _fail(f"{MANIFEST_FILE}: mesh.pose_points must list at least 3 of the model's "
+                    "points (indices into the 468)")
+    return points
+
+
 def _appearance_view(
     manifest: Mapping[str, Any], mesh: Mapping[str, Any], arrays: Mapping[str, np.ndarray]
 ) -> AppearanceModel:
@@ -729,6 +743,7 @@ def _appearance_view(
         raise _fail(f"{MANIFEST_FILE}: mesh needs subset, triangles, ref_shape, ref_size") from None
     if not same or len(size) != 2:
         raise _fail(f"{MANIFEST_FILE}: the mesh disagrees with {ARRAYS_FILE}")
+    pose_points = _pose_points(mesh, arrays["subset"])
     if not np.array_equal(arrays["x0"], arrays["ref_shape"].ravel()):
         raise _fail(f"{ARRAYS_FILE}: x0 is not ref_shape flattened")
     try:
@@ -762,6 +777,7 @@ def _appearance_view(
         shape_explained=shape_expl,
         texture_explained=(tex_expl[0], tex_expl[1], tex_expl[2]),
         n_frames=n_frames,
+        pose_points=pose_points,
     )
     try:
         _ = app.sampler

@@ -63,6 +63,12 @@ LOST_FACTOR = 2.5
 RESIDUAL_HISTORY = 30
 #: While the face in view is a stranger, the detector looks again every this many frames.
 STRANGER_RECHECK = 30
+#: With ``tracking="eigen"``, the generic landmarker checks the tracked face every this many
+#: frames (and the eigen-tracker restarts from its points); in between the eigen-tracker follows
+#: the face alone from its previous fit. Measured on a held-out synthetic passage (rabbit, six
+#: pairs): the filter's p50 fell from 6.8 to 4.4 ms and the residual ratio moved from 0.658 to
+#: 0.660 (every 10th frame: 0.662).
+CHECK_PERIOD = 5
 
 
 @dataclass
@@ -128,11 +134,13 @@ class Restyler:
         Scale of the texture part of the change, relative to ``strength`` (docs/method.md: the
         predicted texture change is noisier than the shape change; 0.5 measured best).
     tracking : {"eigen", "landmarks"}
-        Where the face's points come from each frame: the eigen-tracker's short fit
-        (``face.tracker.JUDGE_ITERATIONS``) from the generic landmarker's points (tracking
-        mode), or the landmarker's points themselves. Either way the fit's residual decides
-        "this person or not" and a lost track (the model is trained on fitted points, so the
-        residual at the landmarker's own points rises with their misregistration).
+        Where the face's points come from each frame. ``"eigen"``: the eigen-tracker follows the
+        face from its previous fit, and every :data:`CHECK_PERIOD` frames (or when its fit looks
+        lost or leaves the frame) restarts with a short fit (``face.tracker.JUDGE_ITERATIONS``)
+        from the generic landmarker's points (tracking mode). ``"landmarks"``: the landmarker's
+        points on every frame. Either way a fit's residual decides "this person or not" and a
+        lost track (the model is trained on fitted points, so the residual at the landmarker's
+        own points rises with their misregistration).
     baseline : {None, "constant"}
         ``"constant"`` replaces the model's Δy by the difference of the styles' mean y (the
         constant-offset baseline of DESIGN §3.5), through the same synthesis.
@@ -217,6 +225,7 @@ class Restyler:
         )
         self._judge_fitted = m.manifest.get("residual_measure") == "tracker_fit"
         self._since_acquire = 0
+        self._since_check = 0
         self._warned = False
         self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
         self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
@@ -301,6 +310,10 @@ class Restyler:
                 return None
             self._state = "search"  # another face may have come into view
             self._landmarker.reset()
+        warm = self._follow_alone(image)
+        if warm is not None:
+            return warm
+        self._since_check = 0
         faces = self._landmarker.process(image)
         if not faces:
             self._lose()
@@ -310,6 +323,28 @@ class Restyler:
             return None
         self._since_acquire += 1
         return fit
+
+    def _follow_alone(self, image: np.ndarray) -> Fit | None:
+        """The eigen-tracker from its previous fit, between the landmarker's checks; None when
+        this frame needs the landmarker (a check is due, no fit to start from, or the fit looks
+        lost or has left the frame: the landmarker then decides)."""
+        assert self._tracker is not None
+        if (self.tracking != "eigen" or self._state != "track" or not self._tracker.started
+                or self._since_check >= CHECK_PERIOD - 1):
+            return None
+        fit = self._tracker.track(image)
+        if (not np.isfinite(fit.residual) or fit.residual > self._lost_at()
+                or not _inside(fit.points, image)):
+            return None
+        self._since_check += 1
+        self._recent.append(fit.residual)
+        self._since_acquire += 1
+        return fit
+
+    def _lost_at(self) -> float:
+        # Against the track's recent level, but never below the person's own level in training:
+        # a track acquired on a half-visible face must not make its clear frames look lost.
+        return LOST_FACTOR * max(float(np.median(self._recent)), self._typical_residual)
 
     def _measure(self, image: np.ndarray, face: Face) -> Fit:
         """The short fit from the landmarker's points (its residual judges the face); with
@@ -360,16 +395,13 @@ class Restyler:
         self._face_box = face.box
         if not _whole(face, image):
             # Part of the face is out of the frame: neither judge it nor restyle it.
-            self._since_acquire = 0
+            self._cut()
             return None
         fit = self._measure(image, face)
-        # Against the track's recent level, but never below the person's own level in training:
-        # a track acquired on a half-visible face must not make its clear frames look lost.
-        lost_at = LOST_FACTOR * max(float(np.median(self._recent)), self._typical_residual)
-        if not np.isfinite(fit.residual) or fit.residual > lost_at:
+        if not np.isfinite(fit.residual) or fit.residual > self._lost_at():
             # A hand over the mouth: cut to the original until the face fits again, then fade in
             # (the person was checked already).
-            self._since_acquire = 0
+            self._cut()
             return None
         self._recent.append(fit.residual)
         if self._state == "verify":
@@ -396,7 +428,14 @@ class Restyler:
 
     def _lose(self) -> None:
         self._state = "search" if self._state != "stranger" else "stranger"
+        self._cut()
+
+    def _cut(self) -> None:
+        """No restyle on this frame; the effect fades in again, the tracker restarts from the
+        landmarker (a fit judged lost is no start for the next frame)."""
         self._since_acquire = 0
+        if self._tracker is not None:
+            self._tracker.reset()
 
     # -- emitting ------------------------------------------------------------------------------
 
@@ -473,7 +512,12 @@ class Restyler:
 
 def _whole(face: Face, image: np.ndarray) -> bool:
     """Whether the face's landmarks lie inside the frame (a 2-px margin)."""
+    return _inside(face.landmarks, image)
+
+
+def _inside(points: np.ndarray, image: np.ndarray) -> bool:
+    """Whether (n, 2) x, y points lie inside the frame (a 2-px margin)."""
     h, w = image.shape[:2]
-    lo = face.landmarks.min(axis=0)
-    hi = face.landmarks.max(axis=0)
+    lo = points.min(axis=0)
+    hi = points.max(axis=0)
     return bool(lo[0] >= 2 and lo[1] >= 2 and hi[0] <= w - 3 and hi[1] <= h - 3)

@@ -69,15 +69,16 @@ class TrainOptions:
 
     shape_modes: int = 32
     texture_modes: int = 16
-    content_dim: int = 10
+    #: J; 20 measured best on a held-out passage (docs/method.md; DESIGN §3.1 says 10).
+    content_dim: int = 20
     style_dim: int | None = None
     bundle: int = 3
     reference: str | None = None
     dtw_band: float = 0.15
     #: Ridge of the content estimate, relative to each style block's largest singular value
     #: (docs/method.md: with the plain pseudo-inverse, held-out takes came out worse than
-    #: untouched).
-    ridge: float = 0.3
+    #: untouched; 0.15 measured best with J = 20).
+    ridge: float = 0.15
     basis_dtype: str = "float16"
     #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
     #: points"): fit the appearance model, fit it back to every training frame from the

@@ -166,6 +166,27 @@ def test_a_newer_schema_is_refused(copy: Path) -> None:
     _refused(copy, "made by a newer espace-live")
 
 
+def test_the_pose_points_round_trip_and_old_models_keep_theirs(folder: Path, copy: Path) -> None:
+    model = load_model(folder)
+    assert model.manifest["mesh"]["pose_points"] == list(mesh.RIGID_468)
+    assert model.appearance.pose_points == mesh.RIGID_468
+    man = json.loads((copy / "manifest.json").read_text())
+    del man["mesh"]["pose_points"]
+    (copy / "manifest.json").write_text(json.dumps(man))
+    old = load_model(copy)
+    assert old.appearance.pose_points == mesh.LEGACY_RIGID_468
+    # The pose points decide every frame's normalisation: the same face, two different codes.
+    pts = mesh.reference_shape().astype(np.float64) * 1.5 + 40.0
+    pts[np.isin(mesh.SUBSET, (132, 361, 58, 288))] += 2.0  # the outline moves
+    x_new, _ = A.normalise(model.appearance, pts)
+    x_old, _ = A.normalise(old.appearance, pts)
+    assert np.abs(x_new - x_old).max() > 0.1
+    for bad in ([], [10, 109], "10,109,338", [10, 109, True], [10, 109, 338.0], [1000, 1001, 1002]):
+        man["mesh"]["pose_points"] = bad
+        (copy / "manifest.json").write_text(json.dumps(man))
+        _refused(copy, "pose_points")
+
+
 def test_an_object_array_is_refused(copy: Path) -> None:
     buf = io.BytesIO()
     with np.load(copy / "arrays.npz") as z:

@@ -187,3 +187,41 @@ def test_diagnostic_seams_inject_points_and_the_change(model: Any, frames: list[
     assert max(diff) <= 3
     moved = _run(Restyler(model, style="neutral", source_style="happy"), frames[:12])
     assert any(not np.array_equal(a.image, b.image) for a, b in zip(moved, out, strict=True))
+
+
+def test_the_eigen_tracker_follows_alone_between_the_landmarkers_checks(
+    model: Any, frames: list[Frame], test_clip: Path
+) -> None:
+    from espace_live.face import mesh
+    from espace_live.restyle import CHECK_PERIOD
+
+    lm = np.load(test_clip.with_suffix(".npz"))["landmarks"]
+    runs: dict[str, tuple[int, list[float]]] = {}
+    for mode in ("eigen", "landmarks"):
+        r = Restyler(model, style="neutral", source_style="happy", tracking=mode)
+        r.prepare()
+        calls = 0
+        real = r._landmarker.process  # type: ignore[union-attr]
+
+        def counted(image: np.ndarray, real: Any = real) -> Any:
+            nonlocal calls
+            calls += 1
+            return real(image)
+
+        r._landmarker.process = counted  # type: ignore[union-attr,method-assign]
+        errs = []
+        for f, truth in zip(frames, lm, strict=False):
+            r.push(f)
+            if r.last_fit is None:
+                continue  # a frame judged lost (this small model's residual jumps on a few)
+            d = np.linalg.norm(r.last_fit.points - truth[SUBSET], axis=-1)
+            errs.append(float(np.median(d)) / float(mesh.iod(truth)))
+        runs[mode] = (calls, errs)
+    n = len(frames)
+    calls, errs = runs["eigen"]
+    assert len(errs) >= 0.95 * n and len(errs) >= len(runs["landmarks"][1]) - 1
+    # One landmarker pass per check (the first frames acquire the face), none in between.
+    assert calls <= n // CHECK_PERIOD + 6 and runs["landmarks"][0] == n
+    # Following alone, the tracker stays on the face: as close to the truth as the landmarker.
+    assert np.median(errs) <= 1.1 * np.median(runs["landmarks"][1])
+    assert max(errs) < 0.06

@@ -79,23 +79,32 @@ def _positions() -> dict[str, np.ndarray]:
 #: Region name -> (k,) int64 positions in :data:`SUBSET` (rows of a subset shape).
 REGION_POSITIONS: dict[str, np.ndarray] = _positions()
 
-#: Points that expressions barely move (the nose ridge and the upper forehead), by index into
-#: the 468: the pose of a face is the similarity that fits these, so that a raised brow or an
-#: open jaw is a change of shape and not a shift of the whole face. (The glabella 168 moves
-#: with a frown and the nose tip 4, 1 with the upper lip: left out.)
-RIGID_468: tuple[int, ...] = (10, 338, 109, 297, 67, 6, 197, 195, 5)
-#: Weight of every other point in the pose fit. Any weight lets the ~150 other points pull the
-#: pose: 0.05 left half the style displacement in the pose (docs/method.md).
-NONRIGID_WEIGHT = 0.0
+#: Points that expressions barely move, by index into the 468: the upper forehead (10, 109,
+#: 338, 67, 297, 103, 332) and the face's outline at the cheeks (132, 361, 58, 288). The pose of
+#: a face is the similarity that fits these, so that a raised brow, a smile or an open jaw is a
+#: change of shape and not a shift of the whole face. The outline is also where the synthesis
+#: pins its ring, so a pose taken there keeps the restyled face on the input's head. The nose
+#: ridge is left out: a nod moves it against the outline by its depth (docs/method.md).
+RIGID_468: tuple[int, ...] = (10, 109, 338, 67, 297, 103, 332, 132, 361, 58, 288)
+#: The pose points of models whose manifest does not list its own (trained before
+#: ``mesh.pose_points`` was recorded): the upper forehead and the nose ridge.
+LEGACY_RIGID_468: tuple[int, ...] = (10, 338, 109, 297, 67, 6, 197, 195, 5)
 
 
-def pose_weights() -> np.ndarray:
-    """(n,) float64 weights of the subset's points in the pose (similarity) fit (read-only)."""
-    return _POSE_WEIGHTS
+@lru_cache(maxsize=8)
+def pose_weights(points: tuple[int, ...] = RIGID_468) -> np.ndarray:
+    """(n,) float64 weights of the subset's points in the pose (similarity) fit (read-only).
 
-
-_POSE_WEIGHTS = np.where(np.isin(SUBSET, RIGID_468), 1.0, NONRIGID_WEIGHT)
-_POSE_WEIGHTS.setflags(write=False)
+    Parameters
+    ----------
+    points : tuple of int
+        The pose points, as indices into the 468 (weight 1); every other point has weight 0.
+        Any weight lets the ~150 other points pull the pose: 0.05 left half the style
+        displacement in the pose (docs/method.md).
+    """
+    w = np.where(np.isin(SUBSET, points), 1.0, 0.0)
+    w.setflags(write=False)
+    return w
 
 
 _DATA = Path(__file__).with_name("mesh_triangles.npz")

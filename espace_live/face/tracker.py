@@ -577,6 +577,11 @@ class EigenTracker:
         """Forget the previous fit (the next frame needs :meth:`start`)."""
         self._last = None
 
+    @property
+    def started(self) -> bool:
+        """Whether there is a previous fit for :meth:`track` to start from."""
+        return self._last is not None
+
     def start(self, image: np.ndarray, points: np.ndarray) -> Fit:
         """Fit from initial points, e.g. the generic landmarker's.
 

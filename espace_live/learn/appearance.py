@@ -94,6 +94,8 @@ class AppearanceModel:
         Share of each channel's texture variance the Kg modes explain.
     n_frames : int
         Training frames used (frames with a face).
+    pose_points : tuple of int
+        The points whose similarity is the pose (indices into the 468; ``mesh.pose_weights``).
     """
 
     subset: np.ndarray
@@ -111,6 +113,7 @@ class AppearanceModel:
     shape_explained: float
     texture_explained: tuple[float, float, float]
     n_frames: int
+    pose_points: tuple[int, ...] = mesh.RIGID_468
 
     @property
     def n_points(self) -> int:
@@ -230,9 +233,9 @@ def similarities_to(
     return m
 
 
-def _pose_weights(n: int) -> np.ndarray:
+def _pose_weights(n: int, points: tuple[int, ...] = mesh.RIGID_468) -> np.ndarray:
     """The pose-fit weights of the mesh subset (equal weights for other point sets)."""
-    return mesh.pose_weights() if n == len(mesh.SUBSET) else np.ones(n)
+    return mesh.pose_weights(points) if n == len(mesh.SUBSET) else np.ones(n)
 
 
 def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -392,6 +395,7 @@ def fit_appearance_codes(
     ref_size: tuple[int, int] | None = None,
     iod_px: float = 60.0,
     margin: int = 4,
+    pose_points: tuple[int, ...] = mesh.RIGID_468,
 ) -> AppearanceFit:
     """Fit the appearance model and return it with the codes y of the training frames.
 
@@ -413,6 +417,9 @@ def fit_appearance_codes(
         A reference frame to use instead of computing one.
     iod_px, margin : float, int
         As :func:`reference_frame`.
+    pose_points : tuple of int
+        The points whose similarity is each frame's pose (indices into the 468; used when
+        ``shapes`` is the mesh subset, equal weights otherwise).
 
     Returns
     -------
@@ -457,7 +464,7 @@ def fit_appearance_codes(
     # move (mesh.pose_weights), so a raised brow stays a brow shape and does not leak into
     # the pose; what the similarity of all points would absorb is kept in the shape modes.
     xv = x[valid]
-    sims = similarities_to(xv, ref, weights=_pose_weights(n))
+    sims = similarities_to(xv, ref, weights=_pose_weights(n, pose_points))
     x0 = ref.astype(np.float64).ravel()
     resid = _apply(sims, xv).reshape(fv, 2 * n) - x0
     ps, shape_var, shape_total = _pca(resid, ks)
@@ -507,6 +514,7 @@ def fit_appearance_codes(
         shape_explained=float(shape_var.sum() / shape_total) if shape_total > 0 else 1.0,
         texture_explained=(explained[0], explained[1], explained[2]),
         n_frames=fv,
+        pose_points=pose_points,
     )
     codes = np.full((len(x), model.K), np.nan, dtype=np.float32)
     codes[valid, :ks] = ws * bs
@@ -528,6 +536,7 @@ def fit_appearance(
     ref_size: tuple[int, int] | None = None,
     iod_px: float = 60.0,
     margin: int = 4,
+    pose_points: tuple[int, ...] = mesh.RIGID_468,
 ) -> AppearanceModel:
     """Fit the appearance model; :func:`fit_appearance_codes` without the per-frame results."""
     return fit_appearance_codes(
@@ -539,6 +548,7 @@ def fit_appearance(
         ref_size=ref_size,
         iod_px=iod_px,
         margin=margin,
+        pose_points=pose_points,
     ).model
 
 
@@ -575,7 +585,8 @@ def normalise(model: AppearanceModel, pts: np.ndarray) -> tuple[np.ndarray, np.n
     """
     p = _points(model, pts)
     batch = p[None] if p.ndim == 2 else p
-    sims = similarities_to(batch, model.ref_shape, weights=_pose_weights(model.n_points))
+    weights = _pose_weights(model.n_points, model.pose_points)
+    sims = similarities_to(batch, model.ref_shape, weights=weights)
     x = _apply(sims, batch).reshape(len(batch), -1).astype(np.float32)
     det = sims[:, 0, 0] ** 2 + sims[:, 1, 0] ** 2
     pose = np.empty_like(sims)
