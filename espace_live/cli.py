@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--take", action="append", required=True, metavar="STYLE=PATH")
     train.add_argument("-o", "--output", required=True, metavar="MODEL_DIR")
     train.add_argument("--reference", metavar="STYLE")
-    train.add_argument("--shape-modes", type=_int_range(1, 400), default=32)
+    train.add_argument("--shape-modes", type=_int_range(1, 400), default=64)
     train.add_argument("--texture-modes", type=_int_range(1, 400), default=16)
     train.add_argument("--content-dim", type=_int_range(1, 400), default=20)
     train.add_argument("--style-dim", type=_int_range(1, 64), default=None, metavar="I")

@@ -36,6 +36,10 @@ from espace_live.face.warp import (
 #: Ring anchors: this many points around the face, at this fraction of the face size outside.
 RING_POINTS = 24
 RING_MARGIN = 0.06
+#: Nothing changes farther than the ring's own margin plus this many pixels from the hull of the
+#: input face's points, whatever the restyled shape: a predicted chin that overshoots folds the
+#: mesh past the ring, and the background must stay the input's (DESIGN §3.5: 25 px).
+CLIP_PX = 5.0
 FEATHER = 0.06  # of the face size, in the reference frame
 
 
@@ -130,6 +134,7 @@ class Synthesizer:
         h, w = frame_shape[:2]
         self._warped = np.zeros((h, w, 3), np.float32)
         self._alpha = np.zeros((h, w), np.float32)
+        self._clip = np.zeros((h, w), np.uint8)
         self._dst = np.zeros((len(synthesis_mesh.ref_points), 2), np.float32)
         self._src = np.zeros_like(self._dst)
         self.shape = (h, w, 3)
@@ -200,12 +205,32 @@ class Synthesizer:
         t0 = time.perf_counter()
         warp_soft_mask(self.mesh.mask_sampler, self.mesh.soft_mask,
                        dst, out=self._alpha, bbox=box)
+        self._clip_alpha(src[: self.mesh.n_face], box)
         if opacity < 1.0:
             x0, y0, x1, y1 = box
             self._alpha[y0:y1, x0:x1] *= np.float32(max(opacity, 0.0))
         composite(out, self._warped, self._alpha, bbox=box)
         self.last_composite_s = time.perf_counter() - t0
         return out, box
+
+    def _clip_alpha(self, face: np.ndarray, box: tuple[int, int, int, int]) -> None:
+        """Zero the alpha farther than the ring's margin + :data:`CLIP_PX` from the face's hull.
+
+        The hull's vertices move outwards from its centre by that distance: every point of the
+        grown polygon is within it of the hull (distance to a convex set is convex).
+        """
+        hull = cv2.convexHull(face).reshape(-1, 2)
+        radial = hull - hull.mean(axis=0)
+        length = np.maximum(np.hypot(radial[:, 0], radial[:, 1]), 1e-3)[:, None]
+        size = float(np.ptp(hull, axis=0).max())
+        grown = hull + radial / length * np.float32(RING_MARGIN * size + CLIP_PX)
+        x0, y0, x1, y1 = box
+        region = self._clip[y0:y1, x0:x1]
+        region.fill(0)
+        cv2.fillConvexPoly(region, np.round((grown - (x0, y0)) * 16).astype(np.int32), 1,
+                           cv2.LINE_8, 4)
+        alpha = self._alpha[y0:y1, x0:x1]
+        np.multiply(alpha, region, out=alpha)
 
     def _darken_mouth(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> None:
         """Where the new mouth opens wider than the input's, darken the stretched interior."""

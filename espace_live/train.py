@@ -67,7 +67,8 @@ class TakeData:
 class TrainOptions:
     """The trainer's dimensions and choices (the ``train`` subcommand's options)."""
 
-    shape_modes: int = 32
+    #: Ks; 64 measured best on a held-out passage (docs/method.md; DESIGN §3.1 says 32).
+    shape_modes: int = 64
     texture_modes: int = 16
     #: J; 20 measured best on a held-out passage (docs/method.md; DESIGN §3.1 says 10).
     content_dim: int = 20
