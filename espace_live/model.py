@@ -43,10 +43,13 @@ __all__ = [
     "Model",
     "fit_auto_style",
     "load_model",
+    "seal_manifest",
     "write_model_folder",
 ]
 
 SCHEMA_VERSION = 1
+#: The manifest's own sha256 (:func:`seal_manifest`).
+SEAL_KEY = "manifest_sha256"
 MANIFEST_FILE = "manifest.json"
 ARRAYS_FILE = "arrays.npz"
 #: Graph name → file.
@@ -158,6 +161,22 @@ def _jsonable(value: Any, where: str) -> Any:
 def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
     text = json.dumps(manifest, sort_keys=True, indent=1, ensure_ascii=True, allow_nan=False)
     return (text + "\n").encode("ascii")
+
+
+def _manifest_digest(manifest: Mapping[str, Any]) -> str:
+    body = {k: v for k, v in manifest.items() if k != SEAL_KEY}
+    return hashlib.sha256(_manifest_bytes(body)).hexdigest()
+
+
+def seal_manifest(manifest: dict[str, Any]) -> dict[str, Any]:
+    """Set the manifest's own sha256 (``manifest_sha256``) after a deliberate edit.
+
+    The files' hashes are in the manifest; this hash covers the manifest itself, so that a
+    changed number (a threshold, a statistic) is a corrupt folder and not a different model.
+    Returns ``manifest``, changed in place.
+    """
+    manifest[SEAL_KEY] = _manifest_digest(manifest)
+    return manifest
 
 
 def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
@@ -371,7 +390,7 @@ def write_model_folder(
         "training": _jsonable(dict(stats), "stats"),
         "files": files,
     }
-    manifest = _jsonable(manifest, "manifest")
+    manifest = seal_manifest(_jsonable(manifest, "manifest"))
     _write_file(out / MANIFEST_FILE, _manifest_bytes(manifest))
     return manifest
 
@@ -508,7 +527,35 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         )
     if version < 1:
         raise _fail(f"{path} has an unknown schema_version {version}")
+    # Folders written before the seal have none: they are checked by their files' hashes only.
+    if SEAL_KEY in manifest and manifest[SEAL_KEY] != _manifest_digest(manifest):
+        raise _fail(f"{path} was modified after it was written (its sha256 does not match)")
     return manifest
+
+
+#: The keys the writer puts in the manifest and in its fixed-form objects. An unknown key is a
+#: corrupt or hand-edited manifest: a misspelt optional key must not load as its default.
+_MANIFEST_KEYS = {
+    "": {"C", "I", "J", "K", "Kg", "Ks", "S", "appearance", "auto_style", "basis_dtype",
+         "bundle", "colour", "files", "format", "manifest_sha256", "mesh", "n_pixels", "n_points",
+         "residual_measure", "residual_threshold", "schema_version", "styles", "training",
+         "wg", "ws"},
+    "mesh": {"pose_points", "ref_shape", "ref_size", "soft_mask", "subset", "triangles"},
+    "appearance": {"n_frames", "shape_explained", "texture_explained"},
+    "auto_style": {"dim", "margin", "window"},
+    "colour": {"order", "range"},
+}
+
+
+def _known_keys(manifest: Mapping[str, Any]) -> None:
+    for where, known in _MANIFEST_KEYS.items():
+        obj = manifest.get(where) if where else manifest
+        if not isinstance(obj, dict):
+            continue  # a missing or mistyped object is refused where it is read
+        unknown = sorted(set(obj) - known)
+        if unknown:
+            place = f"{where}." if where else ""
+            raise _fail(f"{MANIFEST_FILE}: unknown key {place}{unknown[0]!r}")
 
 
 def _need(manifest: Mapping[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
@@ -664,6 +711,7 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     else:
         folder = Path(path)
     manifest = _read_manifest(folder)
+    _known_keys(manifest)
     files = manifest.get("files")
     if not isinstance(files, dict):
         raise _fail(f"{MANIFEST_FILE} has no files table")
@@ -691,6 +739,9 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
             and math.isfinite(margin)):
         raise _fail(f"{MANIFEST_FILE}: auto_style needs a positive window and a margin")
     training = manifest.get("training", {})
+    fitted = manifest.get("residual_measure") == "tracker_fit"
+    if fitted and isinstance(training, dict) and "tracker_residual_median" not in training:
+        raise _fail(f"{MANIFEST_FILE}: a tracker_fit model needs training.tracker_residual_median")
     median = training.get("tracker_residual_median", 1.0) if isinstance(training, dict) else None
     if not (isinstance(median, int | float) and math.isfinite(median) and median > 0):
         raise _fail(f"{MANIFEST_FILE}: training.tracker_residual_median must be a positive "

@@ -69,6 +69,16 @@ STRANGER_RECHECK = 30
 #: pairs): the filter's p50 fell from 6.8 to 4.4 ms and the residual ratio moved from 0.658 to
 #: 0.660 (every 10th frame: 0.662).
 CHECK_PERIOD = 5
+#: Each frame's change is the mean of the predictions for it by the two bundles the look-ahead
+#: allows: the one centred on it, and the previous one (whose look-ahead slot it was). Measured
+#: on the held-out rabbit passage (six pairs): the jitter ratio fell from 1.40 to 1.20 and the
+#: residual ratio went from 0.662 to 0.658 (an exponential smoothing of Δy that reached the
+#: same jitter lagged and cost 0.668; smoothing y inside the bundle did nothing).
+PREVIOUS_BUNDLE_WEIGHT = 0.5
+#: Then the change is smoothed over time, ``Δy ← a·Δy + (1 − a)·Δy(previous frame)``, with this
+#: ``a`` (a lag of (1 − a) / a ≈ 0.4 frame): on rabbit the jitter ratio went from 1.20 to 1.15
+#: and the residual ratio from 0.658 to 0.667.
+DELTA_SMOOTHING = 0.7
 
 
 @dataclass
@@ -228,6 +238,13 @@ class Restyler:
         self._since_check = 0
         self._warned = False
         self._bundle_buf = np.zeros(self.bundle * m.K, np.float32)
+        # The previous bundle's prediction for the frame emitted next (PREVIOUS_BUNDLE_WEIGHT).
+        self._ahead = np.zeros(m.K, np.float32)
+        self._ahead_source = np.zeros(len(self.styles), np.float32)
+        self._ahead_for = -1
+        self._emitted = 0
+        self._last_dy = np.zeros(m.K, np.float32)
+        self._last_dy_for = -1
         self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
 
     # -- the public API ------------------------------------------------------------------------
@@ -442,6 +459,7 @@ class Restyler:
     def _emit(self) -> Frame:
         entry = self._entries.popleft()
         self._history.append(entry)
+        self._emitted += 1
         if entry.y is None:
             return entry.frame
         t0 = time.perf_counter()
@@ -464,7 +482,7 @@ class Restyler:
             dy = self.strength * ((self.target - source).astype(np.float32) @ mean_y)
         else:
             delta, absolute = m.restyle(bundle, source, self.target)
-            dy = absolute[slot] - y if self.absolute else self.strength * delta[slot]
+            dy = absolute[slot] - y if self.absolute else self._averaged(delta, slot, source)
         if self._delta_hook is not None:
             dy = np.asarray(self._delta_hook(entry.frame.index, y, dy), np.float32)
         self.stats.restyle_s.append(time.perf_counter() - t0)
@@ -476,6 +494,27 @@ class Restyler:
         self.stats.composite_s.append(composite_s)
         self.stats.restyled += 1
         return replace(entry.frame, image=image)
+
+    def _averaged(self, delta: np.ndarray, slot: int, source: np.ndarray) -> np.ndarray:
+        """Δy of the frame in ``slot`` (after ``strength``): averaged with the previous
+        bundle's prediction for it when that bundle ended on this frame with the same source,
+        then smoothed with the previous frame's Δy (both only across consecutive restyled
+        frames with the same source)."""
+        dy = delta[slot] * np.float32(self.strength)
+        same = np.array_equal(self._ahead_source, source)
+        if self._ahead_for == self._emitted and same:
+            w = np.float32(PREVIOUS_BUNDLE_WEIGHT)
+            dy = dy * (1 - w) + self._ahead * (w * np.float32(self.strength))
+        if self._last_dy_for == self._emitted and same:
+            a = np.float32(DELTA_SMOOTHING)
+            dy = dy * a + self._last_dy * (1 - a)
+        np.copyto(self._last_dy, dy)
+        self._last_dy_for = self._emitted + 1
+        np.copyto(self._ahead_source, source)
+        if slot + 1 < self.bundle:
+            np.copyto(self._ahead, delta[slot + 1])
+            self._ahead_for = self._emitted + 1
+        return dy
 
     def _bundle(self, entry: _Entry) -> tuple[np.ndarray, int]:
         """The M-frame bundle around ``entry`` (edge frames repeated) and the entry's slot."""

@@ -19,10 +19,11 @@ from espace_live.cli import build_parser, main
 from espace_live.errors import EspaceError
 from espace_live.media.source import open_source
 from espace_live.media.testclip import write_test_clip
-from espace_live.model import load_model
+from espace_live.model import load_model, seal_manifest
 from espace_live.resources import model_path
 
-FUZZ = settings(max_examples=60, deadline=None,
+# Derandomised: a clean clone's CI run draws the same examples as the last run here.
+FUZZ = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 
@@ -55,7 +56,9 @@ def test_a_command_on_a_missing_input_is_one_line(argv: list[str],
     # Only commands that must fail on the missing input (none may run for long or need a device).
     for command in (["run", "/nonexistent/in.mp4", "-o", "null"], ["info", "/nonexistent/m"]):
         try:
-            code = main([*command, *(a for a in argv if a not in ("-h", "--list", "-"))])
+            # (--debug asks for the traceback.)
+            code = main([*command, *(a for a in argv if a not in ("-h", "--list", "-",
+                                                                   "--debug"))])
         except SystemExit as exc:  # argparse's own exit on a bad flag
             code = exc.code  # type: ignore[assignment]
         err = capsys.readouterr().err
@@ -110,7 +113,7 @@ def test_a_mutated_manifest_loads_or_is_refused(model_copy: Path, data: st.DataO
         except (KeyError, IndexError, TypeError):
             continue
     try:
-        (model_copy / "manifest.json").write_text(json.dumps(manifest))
+        (model_copy / "manifest.json").write_text(json.dumps(seal_manifest(manifest)))
         try:
             model = load_model(model_copy)
         except EspaceError:

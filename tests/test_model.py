@@ -22,6 +22,7 @@ from espace_live.model import (
     SCHEMA_VERSION,
     fit_auto_style,
     load_model,
+    seal_manifest,
     write_model_folder,
 )
 
@@ -87,7 +88,7 @@ def _refused(path: Path, match: str) -> str:
 def _rehash(folder: Path, name: str) -> None:
     man = json.loads((folder / "manifest.json").read_text())
     man["files"][name]["sha256"] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
-    (folder / "manifest.json").write_text(json.dumps(man))
+    (folder / "manifest.json").write_text(json.dumps(seal_manifest(man)))
 
 
 def test_write_then_load_round_trips(folder: Path, inputs: dict) -> None:
@@ -162,7 +163,7 @@ def test_a_missing_graph_is_refused(copy: Path) -> None:
 def test_a_newer_schema_is_refused(copy: Path) -> None:
     man = json.loads((copy / "manifest.json").read_text())
     man["schema_version"] = SCHEMA_VERSION + 1
-    (copy / "manifest.json").write_text(json.dumps(man))
+    (copy / "manifest.json").write_text(json.dumps(seal_manifest(man)))
     _refused(copy, "made by a newer espace-live")
 
 
@@ -172,7 +173,7 @@ def test_the_pose_points_round_trip_and_old_models_keep_theirs(folder: Path, cop
     assert model.appearance.pose_points == mesh.RIGID_468
     man = json.loads((copy / "manifest.json").read_text())
     del man["mesh"]["pose_points"]
-    (copy / "manifest.json").write_text(json.dumps(man))
+    (copy / "manifest.json").write_text(json.dumps(seal_manifest(man)))
     old = load_model(copy)
     assert old.appearance.pose_points == mesh.LEGACY_RIGID_468
     # The pose points decide every frame's normalisation: the same face, two different codes.
@@ -183,8 +184,36 @@ def test_the_pose_points_round_trip_and_old_models_keep_theirs(folder: Path, cop
     assert np.abs(x_new - x_old).max() > 0.1
     for bad in ([], [10, 109], "10,109,338", [10, 109, True], [10, 109, 338.0], [1000, 1001, 1002]):
         man["mesh"]["pose_points"] = bad
-        (copy / "manifest.json").write_text(json.dumps(man))
+        (copy / "manifest.json").write_text(json.dumps(seal_manifest(man)))
         _refused(copy, "pose_points")
+
+
+def test_a_changed_number_in_the_manifest_is_refused(copy: Path) -> None:
+    text = (copy / "manifest.json").read_text()
+    man = json.loads(text)
+    assert man["manifest_sha256"] == seal_manifest(dict(man))["manifest_sha256"]
+    man["residual_threshold"] = man["residual_threshold"] + 1.0
+    (copy / "manifest.json").write_text(json.dumps(man))
+    _refused(copy, "modified after it was written")
+    # A folder written before the seal is still read (its files' hashes are checked).
+    del man["manifest_sha256"]
+    (copy / "manifest.json").write_text(json.dumps(man))
+    assert load_model(copy).manifest["residual_threshold"] == man["residual_threshold"]
+
+
+def test_a_misspelt_key_is_refused_not_read_as_its_default(copy: Path) -> None:
+    original = (copy / "manifest.json").read_text()
+    for where, key in (("mesh", "pose_points"), ("appearance", "shape_explained"), ("", "ws")):
+        man = json.loads(original)
+        obj = man[where] if where else man
+        obj[" " + key[1:]] = obj.pop(key)
+        (copy / "manifest.json").write_text(json.dumps(seal_manifest(man)))
+        _refused(copy, "unknown key")
+    man = json.loads(original)
+    man["residual_measure"] = "tracker_fit"
+    man["training"].pop("tracker_residual_median", None)
+    (copy / "manifest.json").write_text(json.dumps(seal_manifest(man)))
+    _refused(copy, "tracker_residual_median")
 
 
 def test_an_object_array_is_refused(copy: Path) -> None:

@@ -225,3 +225,64 @@ def test_the_eigen_tracker_follows_alone_between_the_landmarkers_checks(
     # Following alone, the tracker stays on the face: as close to the truth as the landmarker.
     assert np.median(errs) <= 1.1 * np.median(runs["landmarks"][1])
     assert max(errs) < 0.06
+
+
+def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
+    model: Any, frames: list[Frame]
+) -> None:
+    from espace_live.restyle import DELTA_SMOOTHING as A
+    from espace_live.restyle import PREVIOUS_BUNDLE_WEIGHT as W
+
+    assert 0 < W < 1 and 0 < A <= 1
+
+    deltas: list[np.ndarray] = []
+    real = type(model).restyle
+
+    def recording(bundle: np.ndarray, source: np.ndarray, target: np.ndarray) -> Any:
+        delta, absolute = real(model, bundle, source, target)
+        deltas.append(np.array(delta))
+        return delta, absolute
+
+    got: dict[int, np.ndarray] = {}
+
+    def seen(i: int, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
+        got[i] = dy.copy()
+        return dy
+
+    r = Restyler(model, style="neutral", source_style="happy", strength=0.8, delta_hook=seen)
+    object.__setattr__(model, "restyle", recording)
+    try:
+        out = _run(r, frames[:20])
+    finally:
+        object.__delattr__(model, "restyle")
+    assert len(out) == 20
+    order = sorted(got)
+    assert len(order) == len(deltas) >= 10
+    slot = r.bundle - 1 - r.lookahead
+    previous = None
+    for k, i in enumerate(order):
+        own = 0.8 * deltas[k][slot]
+        if k and order[k - 1] == i - 1:
+            want = (1 - W) * own + W * 0.8 * deltas[k - 1][slot + 1]
+            want = A * want + (1 - A) * previous
+        else:
+            want = own  # the first restyled frame: no earlier bundle saw it
+        np.testing.assert_allclose(got[i], want, rtol=1e-4, atol=1e-5)
+        previous = want
+    # Causal (no look-ahead): no bundle but the frame's own predicts it; then the smoothing.
+    deltas.clear()
+    got.clear()
+    r0 = Restyler(model, style="neutral", source_style="happy", lookahead=0, delta_hook=seen)
+    object.__setattr__(model, "restyle", recording)
+    try:
+        _run(r0, frames[:12])
+    finally:
+        object.__delattr__(model, "restyle")
+    previous, last = None, -2
+    for k, i in enumerate(sorted(got)):
+        want = deltas[k][r0.bundle - 1]
+        if previous is not None and i == last + 1:
+            want = A * want + (1 - A) * previous
+        last = i
+        np.testing.assert_allclose(got[i], want, rtol=1e-4, atol=1e-5)
+        previous = want

@@ -171,10 +171,13 @@ class AvSource(Source):
         except (av.FFmpegError, OSError) as exc:
             raise InputError(f"cannot read {self.name} as video: {_reason(exc)}") from exc
         videos = self._container.streams.video
-        # FFmpeg's tty demuxer renders any text file as ANSI art: that is not a video.
-        if not videos or videos[0].codec_context.name in _NOT_VIDEO_CODECS:
+        # FFmpeg's tty demuxer renders any text file as ANSI art: that is not a video. A stream
+        # of a codec FFmpeg does not know (a damaged header) has no codec context.
+        ctx = videos[0].codec_context if videos else None
+        if ctx is None or ctx.name in _NOT_VIDEO_CODECS:
             self._container.close()
-            raise InputError(f"{self.name} has no video stream")
+            raise InputError(f"{self.name} has no video stream"
+                             + ("" if ctx is None and not videos else " it can decode"))
         vs = self._container.streams.video[0]
         self._vstream = vs
         vs.thread_type = "AUTO" if kind == "file" else "SLICE"
