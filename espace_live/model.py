@@ -165,7 +165,9 @@ def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
 
 def _manifest_digest(manifest: Mapping[str, Any]) -> str:
     body = {k: v for k, v in manifest.items() if k != SEAL_KEY}
-    return hashlib.sha256(_manifest_bytes(body)).hexdigest()
+    # The writer's own form, but a hand-edited Infinity must hash (and be refused), not raise.
+    text = json.dumps(body, sort_keys=True, indent=1, ensure_ascii=True)
+    return hashlib.sha256((text + "\n").encode("ascii")).hexdigest()
 
 
 def seal_manifest(manifest: dict[str, Any]) -> dict[str, Any]:

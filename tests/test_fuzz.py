@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from espace_live.cli import build_parser, main
@@ -22,7 +22,8 @@ from espace_live.media.testclip import write_test_clip
 from espace_live.model import load_model, seal_manifest
 from espace_live.resources import model_path
 
-# Derandomised: a clean clone's CI run draws the same examples as the last run here.
+# Seeded: a clean clone's CI run draws the same examples as the last run here (derandomize
+# alone seeds from the test's location, which differs between checkouts).
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
@@ -41,6 +42,7 @@ TEXT = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12
 
 
 @FUZZ
+@seed(2002)
 @given(st.lists(st.one_of(WORDS, TEXT), max_size=8))
 def test_the_parser_accepts_or_exits_2(argv: list[str]) -> None:
     try:
@@ -50,6 +52,7 @@ def test_the_parser_accepts_or_exits_2(argv: list[str]) -> None:
 
 
 @FUZZ
+@seed(2002)
 @given(argv=st.lists(st.one_of(WORDS, TEXT), max_size=6))
 def test_a_command_on_a_missing_input_is_one_line(argv: list[str],
                                                   capsys: pytest.CaptureFixture[str]) -> None:
@@ -94,6 +97,7 @@ def _paths(value: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
 
 
 @FUZZ
+@seed(2002)
 @given(data=st.data())
 def test_a_mutated_manifest_loads_or_is_refused(model_copy: Path, data: st.DataObject) -> None:
     original = (model_copy / "manifest.json").read_text()
@@ -127,6 +131,7 @@ def test_a_mutated_manifest_loads_or_is_refused(model_copy: Path, data: st.DataO
 
 
 @FUZZ
+@seed(2002)
 @given(junk=st.binary(min_size=0, max_size=64), where=st.integers(0, 10**7))
 def test_corrupt_model_bytes_are_refused(model_copy: Path, junk: bytes, where: int) -> None:
     for name in ("manifest.json", "arrays.npz", "restyle.onnx"):
@@ -158,6 +163,7 @@ def clips(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @FUZZ
+@seed(2002)
 @given(ext=st.sampled_from(["mp4", "nut", "mkv"]),
        edits=st.lists(st.tuples(st.integers(0, 2047), st.integers(0, 255)), min_size=1,
                       max_size=12))

@@ -195,6 +195,10 @@ def test_a_changed_number_in_the_manifest_is_refused(copy: Path) -> None:
     man["residual_threshold"] = man["residual_threshold"] + 1.0
     (copy / "manifest.json").write_text(json.dumps(man))
     _refused(copy, "modified after it was written")
+    man["residual_threshold"] = float("inf")  # written as Infinity: refused, not a traceback
+    (copy / "manifest.json").write_text(json.dumps(man))
+    _refused(copy, "modified after it was written")
+    man["residual_threshold"] = json.loads(text)["residual_threshold"] + 1.0
     # A folder written before the seal is still read (its files' hashes are checked).
     del man["manifest_sha256"]
     (copy / "manifest.json").write_text(json.dumps(man))
