@@ -158,16 +158,16 @@ def _jsonable(value: Any, where: str) -> Any:
     raise UsageError(f"{where} has a type the manifest cannot hold: {type(value).__name__}")
 
 
-def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
-    text = json.dumps(manifest, sort_keys=True, indent=1, ensure_ascii=True, allow_nan=False)
+def _manifest_bytes(manifest: Mapping[str, Any], *, allow_nan: bool = False) -> bytes:
+    text = json.dumps(manifest, sort_keys=True, indent=1, ensure_ascii=True,
+                      allow_nan=allow_nan)
     return (text + "\n").encode("ascii")
 
 
 def _manifest_digest(manifest: Mapping[str, Any]) -> str:
     body = {k: v for k, v in manifest.items() if k != SEAL_KEY}
     # The writer's own form, but a hand-edited Infinity must hash (and be refused), not raise.
-    text = json.dumps(body, sort_keys=True, indent=1, ensure_ascii=True)
-    return hashlib.sha256((text + "\n").encode("ascii")).hexdigest()
+    return hashlib.sha256(_manifest_bytes(body, allow_nan=True)).hexdigest()
 
 
 def seal_manifest(manifest: dict[str, Any]) -> dict[str, Any]:
@@ -539,7 +539,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
 #: corrupt or hand-edited manifest: a misspelt optional key must not load as its default.
 _MANIFEST_KEYS = {
     "": {"C", "I", "J", "K", "Kg", "Ks", "S", "appearance", "auto_style", "basis_dtype",
-         "bundle", "colour", "files", "format", "manifest_sha256", "mesh", "n_pixels", "n_points",
+         "bundle", "colour", "files", "format", SEAL_KEY, "mesh", "n_pixels", "n_points",
          "residual_measure", "residual_threshold", "schema_version", "styles", "training",
          "wg", "ws"},
     "mesh": {"pose_points", "ref_shape", "ref_size", "soft_mask", "subset", "triangles"},

@@ -176,8 +176,7 @@ class AvSource(Source):
         ctx = videos[0].codec_context if videos else None
         if ctx is None or ctx.name in _NOT_VIDEO_CODECS:
             self._container.close()
-            raise InputError(f"{self.name} has no video stream"
-                             + ("" if ctx is None and not videos else " it can decode"))
+            raise InputError(f"{self.name} has no video stream")
         vs = self._container.streams.video[0]
         self._vstream = vs
         vs.thread_type = "AUTO" if kind == "file" else "SLICE"
