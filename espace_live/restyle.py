@@ -87,8 +87,10 @@ class RestylerStats:
 
     track_s: Samples = field(default_factory=Samples)
     restyle_s: Samples = field(default_factory=Samples)
-    synthesis_s: Samples = field(default_factory=Samples)  # warp, mouth interior, Δg
-    composite_s: Samples = field(default_factory=Samples)  # soft mask and feathered blend
+    # The synthesis's set-up (restyled points, Δg laid out, clip, mouth interior), then its one
+    # pass over the pixels (warp, Δg, soft mask and feathered blend fused: see warp.warp_blend).
+    synthesis_s: Samples = field(default_factory=Samples)
+    composite_s: Samples = field(default_factory=Samples)
     restarts: int = 0
     state: str = "search"
     source_style: str | None = None

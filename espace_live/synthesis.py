@@ -10,6 +10,11 @@ is the identity, so the feathered composite has no seam. The soft mask is define
 reference frame and warped with the face each frame. Where the restyled mouth opens wider than
 the input's, the input's mouth interior is stretched to the new opening and darkened towards a
 cavity colour in proportion to how much it was stretched.
+
+All of it runs as one pass over the destination mesh (:func:`~espace_live.face.warp.warp_blend`):
+each pixel reads the input once, the reference frame once (Δg and the soft mask share it) and
+is written once; at 1280×720 that is ≈ 1 ms a frame less than the warp, texture render, mask
+warp and composite as four passes (measured with the profiler on the pipeline's clip).
 """
 
 from __future__ import annotations
@@ -25,12 +30,11 @@ from espace_live.face import mesh
 from espace_live.face.warp import (
     TextureSampler,
     build_sampler,
-    composite,
+    convex_row_spans,
     mesh_bbox,
     reference_soft_mask,
-    render_texture,
-    warp_piecewise_affine,
-    warp_soft_mask,
+    scatter_texture,
+    warp_blend,
 )
 
 #: Ring anchors: this many points around the face, at this fraction of the face size outside.
@@ -41,6 +45,8 @@ RING_MARGIN = 0.06
 #: mesh past the ring, and the background must stay the input's (DESIGN §3.5: 25 px).
 CLIP_PX = 5.0
 FEATHER = 0.06  # of the face size, in the reference frame
+#: What a mouth opened wider than the input's is darkened towards (RGB).
+CAVITY_RGB = (40.0, 18.0, 20.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +67,9 @@ class SynthesisMesh:
         1 over the face, feathered to 0 at the ring.
     n_face : int
         n, the number of appearance-mesh points.
+    origin : (2,) int ndarray
+        Pixel (0, 0) of the mask sampler's frame in the appearance reference frame, x, y: the
+        two frames share their pixel grid.
     """
 
     ref_points: np.ndarray
@@ -69,6 +78,7 @@ class SynthesisMesh:
     mask_sampler: TextureSampler
     soft_mask: np.ndarray
     n_face: int
+    origin: np.ndarray
 
 
 def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
@@ -101,7 +111,8 @@ def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
     # Delaunay over the whole set may bridge the lips differently from the appearance mesh; what
     # matters here is only that the extended mesh covers the face once, mouth included.
     mouth = tri[is_mouth]
-    shift = pts.min(axis=0) - 2.0
+    # A whole-pixel shift keeps the appearance texels on this frame's grid (Δg is laid out here).
+    shift = np.floor(pts.min(axis=0)) - 2.0
     local = (pts - shift).astype(np.float32)
     w, h = (np.ceil(local.max(axis=0)) + 3).astype(int)
     sampler = build_sampler(local, tri, size=(int(w), int(h)))
@@ -113,6 +124,7 @@ def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
         mask_sampler=sampler,
         soft_mask=soft,
         n_face=n,
+        origin=shift.astype(np.int64),
     )
 
 
@@ -132,13 +144,20 @@ class Synthesizer:
         self.mesh = synthesis_mesh
         self.sampler = texture_sampler
         h, w = frame_shape[:2]
-        self._warped = np.zeros((h, w, 3), np.float32)
-        self._alpha = np.zeros((h, w), np.float32)
-        self._clip = np.zeros((h, w), np.uint8)
+        rw, rh = synthesis_mesh.mask_sampler.size
+        # The extended mesh's reference frame carries Δg (channels 0–2, laid out each frame) and
+        # the soft mask (channel 3, fixed), so one bilinear read gives both.
+        self._ref = np.zeros((rh, rw, 4), np.float32)
+        self._ref[:, :, 3] = synthesis_mesh.soft_mask
+        self._texel = _texel_index(texture_sampler, synthesis_mesh.origin, (rh, rw))
+        self._has_delta = False
+        self._cavity = np.zeros((h, w), np.uint8)
+        self._spans = np.zeros((h, 2), np.int32)
         self._dst = np.zeros((len(synthesis_mesh.ref_points), 2), np.float32)
         self._src = np.zeros_like(self._dst)
         self.shape = (h, w, 3)
-        #: Seconds the last :meth:`render` spent compositing (soft mask and blend).
+        #: Seconds the last :meth:`render` spent in its one pass over the pixels (warp, Δg,
+        #: soft mask and feathered blend together); the rest of it is per-frame set-up.
         self.last_composite_s = 0.0
 
     def extended_points(self, face_points: np.ndarray, pose: np.ndarray,
@@ -191,30 +210,25 @@ class Synthesizer:
         src = self.extended_points(np.asarray(src_points, np.float32), pose, self._src)
         dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst)
         box = mesh_bbox(np.vstack([src, dst]), shape=image.shape, margin=2)
-        # The warp writes only pixel centres inside its triangles, the soft mask rasterises
-        # the same mesh by its own rule: a pixel on the mesh's edge may get alpha > 0 without
-        # a warped value, and then composited a previous frame's (measured: a row below the
-        # chin off by up to 120 levels). Such pixels keep the input.
-        bx0, by0, bx1, by1 = box
-        self._warped[by0:by1, bx0:bx1] = image[by0:by1, bx0:bx1]
-        warp_piecewise_affine(image, src, dst, self.mesh.triangles, out=self._warped, bbox=box)
-        self._darken_mouth(src, dst, box)
+        spans = self._clip_spans(src[: self.mesh.n_face], box)
+        darken = self._mouth_cavity(src, dst, box)
         if delta_texture is not None:
-            render_texture(self.sampler, delta_texture, dst[: self.mesh.n_face], out=self._warped,
-                           mode="add", bbox=box)
+            scatter_texture(delta_texture, self._texel, out=self._ref)
+            self._has_delta = True
+        elif self._has_delta:
+            self._ref[:, :, :3] = 0.0
+            self._has_delta = False
         t0 = time.perf_counter()
-        warp_soft_mask(self.mesh.mask_sampler, self.mesh.soft_mask,
-                       dst, out=self._alpha, bbox=box)
-        self._clip_alpha(src[: self.mesh.n_face], box)
-        if opacity < 1.0:
-            x0, y0, x1, y1 = box
-            self._alpha[y0:y1, x0:x1] *= np.float32(max(opacity, 0.0))
-        composite(out, self._warped, self._alpha, bbox=box)
+        warp_blend(image, src, dst, self.mesh.mask_sampler, self._ref, out=out, bbox=box,
+                   spans=spans, opacity=max(float(opacity), 0.0),
+                   cavity=self._cavity if darken > 0 else None, cavity_strength=darken,
+                   cavity_rgb=CAVITY_RGB)
         self.last_composite_s = time.perf_counter() - t0
         return out, box
 
-    def _clip_alpha(self, face: np.ndarray, box: tuple[int, int, int, int]) -> None:
-        """Zero the alpha farther than the ring's margin + :data:`CLIP_PX` from the face's hull.
+    def _clip_spans(self, face: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """Per row of ``box``, the columns within the ring's margin + :data:`CLIP_PX` of the
+        input face's hull: nothing beyond them may change.
 
         The hull's vertices move outwards from its centre by that distance: every point of the
         grown polygon is within it of the hull (distance to a convex set is convex).
@@ -224,29 +238,36 @@ class Synthesizer:
         length = np.maximum(np.hypot(radial[:, 0], radial[:, 1]), 1e-3)[:, None]
         size = float(np.ptp(hull, axis=0).max())
         grown = hull + radial / length * np.float32(RING_MARGIN * size + CLIP_PX)
-        x0, y0, x1, y1 = box
-        region = self._clip[y0:y1, x0:x1]
-        region.fill(0)
-        cv2.fillConvexPoly(region, np.round((grown - (x0, y0)) * 16).astype(np.int32), 1,
-                           cv2.LINE_8, 4)
-        alpha = self._alpha[y0:y1, x0:x1]
-        np.multiply(alpha, region, out=alpha)
+        y0, y1 = box[1], box[3]
+        return convex_row_spans(grown, y0=y0, y1=y1, out=self._spans[: y1 - y0])
 
-    def _darken_mouth(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> None:
-        """Where the new mouth opens wider than the input's, darken the stretched interior."""
+    def _mouth_cavity(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> float:
+        """Where the new mouth opens wider than the input's, mark the stretched interior in the
+        cavity buffer; return how far to darken it (0: not at all)."""
         up, lo = mesh.REGION_POSITIONS["inner_lips"][[5, 15]]  # points 13 and 14
         before = float(np.hypot(*(src[lo] - src[up])))
         after = float(np.hypot(*(dst[lo] - dst[up])))
         if after <= before + 1.0 or len(self.mesh.mouth_triangles) == 0:
-            return
+            return 0.0
         stretch = 1.0 - before / after  # 0: unchanged … 1: opened from shut
         inner = dst[mesh.REGION_POSITIONS["inner_lips"]]
         x0, y0, x1, y1 = box
+        region = self._cavity[y0:y1, x0:x1]
+        region.fill(0)
         poly = np.round((inner - (x0, y0)) * 16).astype(np.int32)
-        region = np.zeros((y1 - y0, x1 - x0), np.uint8)
         cv2.fillPoly(region, [poly], 1, cv2.LINE_AA, 4)
-        k = np.float32(0.75 * stretch)
-        cavity = np.array([40.0, 18.0, 20.0], np.float32)
-        sub = self._warped[y0:y1, x0:x1]
-        sel = region > 0
-        sub[sel] = sub[sel] * (1 - k) + cavity * k
+        return 0.75 * stretch
+
+
+def _texel_index(sampler: TextureSampler, origin: np.ndarray,
+                 shape: tuple[int, int]) -> np.ndarray:
+    """For each pixel of the extended mesh's reference frame, the appearance texel there (−1:
+    none); ``origin`` is that frame's pixel (0, 0) in the appearance frame."""
+    w, h = sampler.size
+    index = np.full((h, w), -1, np.int32)
+    index[sampler.rows, sampler.cols] = np.arange(sampler.n_pixels, dtype=np.int32)
+    rows = np.arange(shape[0])[:, None] + int(origin[1])
+    cols = np.arange(shape[1])[None, :] + int(origin[0])
+    valid = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    out = np.where(valid, index[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], -1)
+    return np.ascontiguousarray(out, np.int32)

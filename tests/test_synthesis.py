@@ -77,3 +77,28 @@ def test_opacity_scales_the_change(setup: dict[str, Any]) -> None:
     d_half = np.mean(half[inside].astype(float) - s["image"][inside])
     assert d_full > 25 and abs(d_half - d_full / 2) < 0.1 * d_full
     assert np.abs(none.astype(int) - s["image"]).max() <= 2
+
+
+def test_a_mouth_opened_wider_than_the_input_is_darkened_towards_the_cavity(
+    setup: dict[str, Any]
+) -> None:
+    s = setup
+    grey = np.full(SHAPE, 128, np.uint8)
+    inner = mesh.REGION_POSITIONS["inner_lips"]
+    up, lo = inner[[5, 15]]
+    dst = s["src"].copy()
+    lower = dst[:, 1] > dst[lo, 1] - 0.5  # the lower lip and everything below it
+    dst[lower, 1] += 12.0
+    out, _ = s["synth"].render(grey, s["src"], dst, s["pose"], None)
+    before = float(np.hypot(*(s["src"][lo] - s["src"][up])))
+    after = float(np.hypot(*(dst[lo] - dst[up])))
+    k = 0.75 * (1.0 - before / after)
+    mouth = np.zeros(SHAPE[:2], np.uint8)
+    cv2.fillPoly(mouth, [np.round(dst[inner]).astype(np.int32)], 1)
+    core = cv2.erode(mouth, np.ones((3, 3), np.uint8)) > 0
+    assert core.sum() > 50
+    expected = 128 * (1 - k) + np.array([40.0, 18.0, 20.0]) * k
+    np.testing.assert_allclose(out[core].mean(axis=0), expected, atol=2.0)
+    # Without a change of shape nothing darkens.
+    same, _ = s["synth"].render(grey, s["src"], s["src"], s["pose"], None)
+    assert np.abs(same.astype(int) - 128).max() <= 1

@@ -464,6 +464,98 @@ def test_live_chain_restyle_shape_and_texture(sampler, smooth) -> None:
     assert abs(diff.mean() - 10) < 0.5
 
 
+def _live_chain(sampler, smooth):
+    pts = apply_similarity(similarity_matrix(1.4, 0.1, (70.0, 30.0)), sampler.ref_points)
+    new = pts.copy()
+    new[:, 1] += 2.0 * np.sin(new[:, 0] / 20.0)
+    rng = np.random.default_rng(2)
+    delta = (10.0 + rng.normal(0, 3, (sampler.n_pixels, 3))).astype(np.float32)
+    soft = W.reference_soft_mask(sampler, feather_px=5)
+    ref = np.zeros((*soft.shape, 4), np.float32)
+    index = np.full(soft.shape, -1, np.int32)
+    index[sampler.rows, sampler.cols] = np.arange(sampler.n_pixels, dtype=np.int32)
+    W.scatter_texture(delta, index, out=ref)
+    ref[:, :, 3] = soft
+    return pts, new, delta, soft, ref
+
+
+def test_warp_blend_is_the_live_chain_in_one_pass(sampler, smooth) -> None:
+    """The fused pass against warp + texture add + mask warp + composite: the same frame up
+    to the chain's two intermediate roundings to uint8."""
+    pts, new, delta, soft, ref = _live_chain(sampler, smooth)
+    chain = smooth.copy()
+    warped = smooth.copy()
+    W.warp_piecewise_affine(smooth, pts, new, sampler.triangles, out=warped)
+    W.render_texture(sampler, delta, new, out=warped, mode="add")
+    alpha = np.zeros((H, WIDTH), np.float32)
+    box = W.warp_soft_mask(sampler, soft, new, out=alpha)
+    W.composite(chain, warped, alpha, bbox=box)
+
+    fused = smooth.copy()
+    W.warp_blend(smooth, pts, new, sampler, ref, out=fused, bbox=box)
+    diff = np.abs(fused.astype(int) - chain)
+    assert (chain != smooth).any(axis=2).sum() > 5000
+    # Pixels near the border read Δg bilinearly across it (0 outside), the chain does not.
+    inner = ndimage.binary_erosion(alpha > 0, iterations=3)
+    assert diff[inner].max() <= 2 and diff[inner].mean() < 0.6
+    np.testing.assert_array_equal(fused[alpha == 0], smooth[alpha == 0])
+
+
+def test_warp_blend_opacity_spans_and_cavity(sampler, smooth) -> None:
+    pts, new, _delta, _soft, ref = _live_chain(sampler, smooth)
+    box = W.mesh_bbox(new, shape=smooth.shape, margin=2)
+    out = smooth.copy()
+    W.warp_blend(smooth, pts, new, sampler, ref, out=out, bbox=box, opacity=0.0)
+    np.testing.assert_array_equal(out, smooth)
+    # The spans: only the columns left of the mesh's middle may change.
+    x0, y0, x1, y1 = box
+    mid = (x0 + x1) // 2
+    spans = np.tile(np.array([x0, mid], np.int32), (y1 - y0, 1))
+    half = smooth.copy()
+    W.warp_blend(smooth, pts, new, sampler, ref, out=half, bbox=box, spans=spans)
+    changed = (half != smooth).any(axis=2)
+    assert changed[:, :mid].sum() > 2000 and not changed[:, mid:].any()
+    # The cavity pulls the marked pixels towards its colour.
+    cavity = np.zeros(smooth.shape[:2], np.uint8)
+    cavity[100:140, 140:180] = 1
+    plain = smooth.copy()
+    W.warp_blend(smooth, pts, new, sampler, ref, out=plain, bbox=box)
+    dark = smooth.copy()
+    W.warp_blend(smooth, pts, new, sampler, ref, out=dark, bbox=box, cavity=cavity,
+                 cavity_strength=1.0, cavity_rgb=(0.0, 0.0, 0.0))
+    inside = cavity > 0
+    delta_at = ref[:, :, :3].max()
+    assert dark[inside].max() <= delta_at + 1
+    np.testing.assert_array_equal(dark[~inside], plain[~inside])
+    with pytest.raises(InputError):
+        W.warp_blend(smooth, pts, new, sampler, ref[:, :, :3], out=out, bbox=box)
+
+
+def test_convex_row_spans_match_the_pixel_centre_test() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        pts = rng.uniform(10, 90, (12, 2))
+        hull = pts[ConvexHull(pts).vertices].astype(np.float32)
+        spans = W.convex_row_spans(hull, y0=0, y1=100)
+        yy, xx = np.mgrid[0:100, 0:100]
+        inside = Delaunay(hull).find_simplex(np.stack([xx.ravel(), yy.ravel()], 1)) >= 0
+        inside = inside.reshape(100, 100)
+        from_spans = (xx >= spans[:, :1]) & (xx < spans[:, 1:])
+        # Centres exactly on an edge may go either way.
+        assert (from_spans != inside).sum() <= 2
+
+
+def test_scatter_texture() -> None:
+    tex = np.arange(12, dtype=np.float32).reshape(4, 3)
+    index = np.array([[0, -1], [3, 2]], np.int32)
+    out = np.full((2, 2, 4), 7.0, np.float32)
+    W.scatter_texture(tex, index, out=out)
+    np.testing.assert_array_equal(out[:, :, :3], [[tex[0], [0, 0, 0]], [tex[3], tex[2]]])
+    assert (out[:, :, 3] == 7.0).all()
+    with pytest.raises(InputError):
+        W.scatter_texture(tex, np.array([[4]], np.int32), out=np.zeros((1, 1, 3), np.float32))
+
+
 def test_input_validation(face, noise) -> None:
     pts, tris = face
     with pytest.raises(InputError):

@@ -3,7 +3,8 @@
 At 640×480, a 250-px-wide face-like mesh of 100 points / 167 triangles and a ≈ 200×200
 reference frame: texture sampling (frame → reference), the piecewise-affine warp
 (frame → frame), texture rendering (reference → frame), the warped soft mask and the
-feathered composite; beside them the cv2/numpy alternatives considered.
+feathered composite, and the fused pass the synthesis uses; beside them the alternatives
+considered.
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def _render(result: dict[str, Any]) -> str:
         f"({result['texture_pixels']} texture pixels). Medians of {result['reps']} runs; load "
         f"average {result['load_average']:.2f} on 2 shared cores.",
         "",
-        "| step | espace-live (numba) ms | cv2/numpy alternative ms |",
+        "| step | espace-live (numba) ms | alternative ms (cv2/numpy; warp_blend: the 4 passes) |",
         "|---|---|---|",
     ]
     alt = result["alternatives_ms"]
@@ -107,8 +108,11 @@ def _render(result: dict[str, Any]) -> str:
         ("render_texture_add", "render_texture, mode add (Δg)", None),
         ("warp_soft_mask", "warp_soft_mask (reference mask → frame)", "cv2_feather_mask"),
         ("composite", "composite (feathered, bbox)", "numpy_composite"),
+        ("warp_blend", "warp_blend: warp + Δg + soft mask + composite in one pass", "four_passes"),
     ]:
-        o = f"{alt[other]:.3f}" if other else "–"
+        if key not in result["ms"]:
+            continue  # a report written before the step existed
+        o = f"{alt[other]:.3f}" if other and other in alt else "–"
         lines.append(f"| {label} | {result['ms'][key]:.3f} | {o} |")
     lines.append(f"| build_sampler (once) | {result['ms']['build_sampler']:.2f} | – |")
     return "\n".join(lines)
@@ -148,6 +152,16 @@ def bench_warp(budget: Budget) -> dict[str, Any]:
     dst = frame.copy()
     W.warp_soft_mask(sampler, soft, moved, out=alpha)
     face_pixels = int(np.count_nonzero(alpha))
+    # The fused pass reads Δg and the soft mask from one 4-channel reference image.
+    both = np.zeros((size[1], size[0], 4), np.float32)
+    both[sampler.rows, sampler.cols, :3] = delta
+    both[:, :, 3] = soft
+
+    def four_passes() -> None:
+        W.warp_piecewise_affine(frame, face, moved, tris, out=out)
+        W.render_texture(sampler, delta, moved, out=out, mode="add")
+        W.warp_soft_mask(sampler, soft, moved, out=alpha)
+        W.composite(dst, out, alpha, bbox=box)
 
     ms = {
         "build_sampler": _median_ms(lambda: W.build_sampler(ref, tris, size=size), 5),
@@ -167,6 +181,9 @@ def bench_warp(budget: Budget) -> dict[str, Any]:
             lambda: W.warp_soft_mask(sampler, soft, moved, out=alpha), reps
         ),
         "composite": _median_ms(lambda: W.composite(dst, out, alpha, bbox=box), reps),
+        "warp_blend": _median_ms(
+            lambda: W.warp_blend(frame, face, moved, sampler, both, out=dst, bbox=box), reps
+        ),
     }
     alt_reps = max(reps // 4, 10)
     scratch = frame.copy()
@@ -179,6 +196,7 @@ def bench_warp(budget: Budget) -> dict[str, Any]:
             lambda: W.feather_mask(moved, shape=frame.shape, feather_px=10, out=alpha), alt_reps
         ),
         "numpy_composite": _median_ms(lambda: _numpy_composite(dst, out, alpha, box), alt_reps),
+        "four_passes": _median_ms(four_passes, alt_reps),
     }
     return {
         "points": len(face),

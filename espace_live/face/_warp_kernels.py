@@ -398,3 +398,114 @@ def _composite_rows(dst, src, alpha, x0, y0, x1, y1, clip_src, nch):
                     s = min(max(s, np.float32(0.0)), np.float32(255.0))
                 v = np.floor(d + a * (s - d) + np.float32(0.5))
                 dst[y, x, ch] = min(max(v, np.float32(0.0)), np.float32(255.0))
+
+
+@njit(cache=True, nogil=True)
+def _convex_spans(poly, y0, spans):
+    """Per row ``y0 + i``, the run ``[lo, hi)`` of pixel centres inside a convex polygon.
+
+    Empty rows get ``lo == hi == 0``. The polygon is ``(K, 2)`` x, y in either orientation.
+    """
+    n = poly.shape[0]
+    for i in range(spans.shape[0]):
+        fy = np.float64(y0 + i)
+        lo = np.inf
+        hi = -np.inf
+        for k in range(n):
+            ax = np.float64(poly[k, 0])
+            ay = np.float64(poly[k, 1])
+            bx = np.float64(poly[(k + 1) % n, 0])
+            by = np.float64(poly[(k + 1) % n, 1])
+            if min(ay, by) <= fy <= max(ay, by):
+                if ay == by:
+                    lo = min(lo, ax, bx)
+                    hi = max(hi, ax, bx)
+                else:
+                    x = ax + (fy - ay) * (bx - ax) / (by - ay)
+                    lo = min(lo, x)
+                    hi = max(hi, x)
+        if lo > hi:
+            spans[i, 0] = 0
+            spans[i, 1] = 0
+        else:
+            # Clipped in float first: a wild vertex must not overflow the integer conversion.
+            spans[i, 0] = int(np.ceil(max(lo, -1e7)))
+            spans[i, 1] = int(np.floor(min(hi, 1e7))) + 1
+
+
+@njit(cache=True, nogil=True)
+def _warp_blend_kernel(
+    image, src_pts, dst_pts, ref_pts, tris, ref_tex, out, spans, bx0, by0, bx1, by1,
+    opacity, cavity, cavity_k, cavity_rgb,
+):
+    """The synthesis in one pass over the destination mesh (see ``warp.warp_blend``)."""
+    h = image.shape[0]
+    w = image.shape[1]
+    rh = ref_tex.shape[0]
+    rw = ref_tex.shape[1]
+    op = np.float32(opacity)
+    k = np.float32(cavity_k)
+    for t in range(tris.shape[0]):
+        i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+        inv, e0, e1, e2 = _setup_triangle(dst_pts, i0, i1, i2)
+        if inv == 0.0:
+            continue
+        xa, ya, xb, yb = _triangle_box(dst_pts, i0, i1, i2, bx0, by0, bx1, by1)
+        ux, uy, uc = _affine_from(inv, e0, e1, e2, src_pts, i0, i1, i2, 0)
+        vx, vy, vc = _affine_from(inv, e0, e1, e2, src_pts, i0, i1, i2, 1)
+        rx, ry, rc = _affine_from(inv, e0, e1, e2, ref_pts, i0, i1, i2, 0)
+        qx, qy, qc = _affine_from(inv, e0, e1, e2, ref_pts, i0, i1, i2, 1)
+        clamp = not _inside_source(src_pts, i0, i1, i2, w, h)
+        for y in range(ya, yb):
+            fy = np.float64(y)
+            xl, xr = _row_span(e0, e1, e2, fy, xa, xb)
+            xl = max(xl, spans[y - by0, 0])
+            xr = min(xr, spans[y - by0, 1])
+            cx = uy * fy + uc
+            cy = vy * fy + vc
+            for x in range(xl, xr):
+                fx = np.float64(x)
+                # The alpha first: most of the ring is feathered to 0 and needs no sample.
+                ru = min(max(rx * fx + ry * fy + rc, 0.0), rw - 1.0)
+                rv = min(max(qx * fx + qy * fy + qc, 0.0), rh - 1.0)
+                iu = min(int(ru), rw - 2)
+                iv = min(int(rv), rh - 2)
+                au = np.float32(ru - iu)
+                av = np.float32(rv - iv)
+                top = ref_tex[iv, iu, 3] + au * (ref_tex[iv, iu + 1, 3] - ref_tex[iv, iu, 3])
+                bot = ref_tex[iv + 1, iu, 3] + au * (
+                    ref_tex[iv + 1, iu + 1, 3] - ref_tex[iv + 1, iu, 3])
+                a = (top + av * (bot - top)) * op
+                if not a > 0.0:
+                    continue
+                if a > 1.0:
+                    a = np.float32(1.0)
+                sx, sy, u0, v0 = _sample_at(x, ux, vx, cx, cy, w, h, clamp)
+                ax = np.float32(sx - u0)
+                ay = np.float32(sy - v0)
+                dark = k > 0.0 and cavity[y, x] > 0
+                for ch in range(3):
+                    top = np.float32(image[v0, u0, ch])
+                    top += ax * (np.float32(image[v0, u0 + 1, ch]) - top)
+                    bot = np.float32(image[v0 + 1, u0, ch])
+                    bot += ax * (np.float32(image[v0 + 1, u0 + 1, ch]) - bot)
+                    s = top + ay * (bot - top)
+                    if dark:
+                        s += k * (np.float32(cavity_rgb[ch]) - s)
+                    gt = ref_tex[iv, iu, ch] + au * (ref_tex[iv, iu + 1, ch] - ref_tex[iv, iu, ch])
+                    gb = ref_tex[iv + 1, iu, ch] + au * (
+                        ref_tex[iv + 1, iu + 1, ch] - ref_tex[iv + 1, iu, ch])
+                    s = min(max(s + gt + av * (gb - gt), np.float32(0.0)), np.float32(255.0))
+                    d = np.float32(image[y, x, ch])
+                    v = np.floor(d + a * (s - d) + np.float32(0.5))
+                    out[y, x, ch] = min(max(v, np.float32(0.0)), np.float32(255.0))
+
+
+@njit(cache=True, nogil=True)
+def _scatter_texture(tex, index, dense, nch):
+    """``dense[r, c, :nch] = tex[index[r, c]]``, or 0 where ``index`` is −1."""
+    for r in range(index.shape[0]):
+        for c in range(index.shape[1]):
+            j = index[r, c]
+            for ch in range(nch):
+                dense[r, c, ch] = tex[j, ch] if j >= 0 else np.float32(0.0)

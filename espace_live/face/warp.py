@@ -32,9 +32,12 @@ from scipy import ndimage
 from espace_live.errors import InputError
 from espace_live.face._warp_kernels import (
     _composite_kernel,
+    _convex_spans,
     _densify,
     _raster_reference,
     _sample_kernel,
+    _scatter_texture,
+    _warp_blend_kernel,
     _warp_kernel,
 )
 
@@ -43,14 +46,17 @@ __all__ = [
     "TextureSampler",
     "build_sampler",
     "composite",
+    "convex_row_spans",
     "feather_mask",
     "fit_reference_frame",
     "mesh_bbox",
     "reference_soft_mask",
     "render_texture",
     "sample_texture",
+    "scatter_texture",
     "soft_mask_texture",
     "texture_to_image",
+    "warp_blend",
     "warp_piecewise_affine",
     "warp_soft_mask",
 ]
@@ -683,3 +689,144 @@ def composite(
     x0, y0, x1, y1 = _clip_bbox(bbox, dst.shape)
     _composite_kernel(dst, src, alpha, x0, y0, x1, y1, src.dtype != np.uint8)
     return dst
+
+
+def convex_row_spans(polygon: np.ndarray, *, y0: int, y1: int,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """Per image row, the run of pixel centres inside a convex polygon.
+
+    Parameters
+    ----------
+    polygon : (K, 2) ndarray
+        A convex polygon's vertices in order (either orientation), x, y pixels.
+    y0, y1 : int
+        The rows, half-open.
+    out : (y1 - y0, 2) int32 ndarray, optional
+
+    Returns
+    -------
+    (y1 - y0, 2) int32 ndarray
+        Row ``y0 + i`` is inside for ``out[i, 0] <= x < out[i, 1]`` (an empty row: 0, 0).
+    """
+    poly = _check_points(polygon, "polygon")
+    if len(poly) < 3:
+        raise InputError(f"polygon needs at least 3 vertices, got {len(poly)}")
+    rows = max(int(y1) - int(y0), 0)
+    if out is None:
+        out = np.empty((rows, 2), np.int32)
+    elif out.shape != (rows, 2) or out.dtype != np.int32:
+        raise InputError(f"out must be a ({rows}, 2) int32 array")
+    _convex_spans(poly, int(y0), out)
+    return out
+
+
+def warp_blend(
+    image: np.ndarray,
+    src_points: np.ndarray,
+    dst_points: np.ndarray,
+    sampler: TextureSampler,
+    ref_texture: np.ndarray,
+    *,
+    out: np.ndarray,
+    bbox: BBox,
+    spans: np.ndarray | None = None,
+    opacity: float = 1.0,
+    cavity: np.ndarray | None = None,
+    cavity_strength: float = 0.0,
+    cavity_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Warp, add a texture change and blend with a soft mask, in one pass over the mesh.
+
+    For each pixel centre inside the destination mesh (and ``bbox``, and ``spans``): the
+    reference position ``r`` and the source position ``s`` through its triangle's affine maps;
+    ``alpha = opacity · ref_texture[r, 3]``; where alpha > 0,
+    ``value = image(s)`` (bilinear), moved towards ``cavity_rgb`` by ``cavity_strength`` where
+    ``cavity`` is set, plus ``ref_texture[r, :3]``, clipped to 0..255; then
+    ``out = round(image + alpha · (value − image))``. One pass instead of a warp, a texture
+    render, a mask warp and a composite: each pixel is read and written once.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        The input frame (read only).
+    src_points, dst_points : (N, 2) ndarray
+        The mesh in the input and at its new shape, x, y pixels.
+    sampler : TextureSampler
+        The mesh in the reference frame (its points and triangles).
+    ref_texture : (h, w, 4) float32 ndarray
+        In the sampler's reference frame: the texture change (channels 0–2) and the soft mask
+        (channel 3, 0..1).
+    out : (H, W, 3) uint8 ndarray
+        Holds a copy of ``image``; written only where alpha > 0.
+    bbox : (x0, y0, x1, y1)
+    spans : (y1 − y0, 2) int32 ndarray, optional
+        Per row of ``bbox``, the columns ``[lo, hi)`` that may change (e.g. from
+        :func:`convex_row_spans`).
+    opacity : float
+    cavity : (H, W) uint8 ndarray, optional
+        Non-zero where the value is darkened towards ``cavity_rgb``.
+    cavity_strength : float
+        0..1, the share of ``cavity_rgb`` (0: no darkening).
+    cavity_rgb : (3,) floats
+
+    Returns
+    -------
+    ndarray
+        ``out``.
+    """
+    img = _check_image(image, "image")
+    if img.dtype != np.uint8 or img.shape[2] != 3:
+        raise InputError("image must be an (H, W, 3) uint8 array")
+    if not isinstance(out, np.ndarray) or out.shape != img.shape or out.dtype != np.uint8:
+        raise InputError(f"out must be a {img.shape} uint8 array")
+    w, h = sampler.size
+    if ref_texture.shape != (h, w, 4) or ref_texture.dtype != np.float32:
+        raise InputError(f"ref_texture must be an ({h}, {w}, 4) float32 array")
+    n = len(sampler.ref_points)
+    sp = _check_points(src_points, "src_points", n)
+    dp = _check_points(dst_points, "dst_points", n)
+    x0, y0, x1, y1 = _clip_bbox(bbox, img.shape)
+    if spans is None:
+        spans = np.tile(np.array([x0, x1], np.int32), (max(y1 - y0, 0), 1))
+    elif spans.shape != (max(y1 - y0, 0), 2) or spans.dtype != np.int32:
+        raise InputError(f"spans must be a ({y1 - y0}, 2) int32 array")
+    strength = float(np.clip(cavity_strength, 0.0, 1.0)) if cavity is not None else 0.0
+    if cavity is None:
+        cavity = _NO_CAVITY
+    elif cavity.shape != img.shape[:2] or cavity.dtype != np.uint8:
+        raise InputError(f"cavity must be an {img.shape[:2]} uint8 array")
+    _warp_blend_kernel(img, sp, dp, sampler.ref_points, sampler.triangles, ref_texture, out,
+                       spans, x0, y0, x1, y1, float(opacity), cavity, strength,
+                       np.asarray(cavity_rgb, np.float32))
+    return out
+
+
+_NO_CAVITY = np.zeros((1, 1), dtype=np.uint8)
+
+
+def scatter_texture(tex: np.ndarray, index: np.ndarray, *, out: np.ndarray) -> np.ndarray:
+    """Lay a texture out on a pixel grid: ``out[r, c, :C] = tex[index[r, c]]``, 0 where −1.
+
+    Parameters
+    ----------
+    tex : (P, C) ndarray
+        Converted to float32 (no copy if it is float32 already).
+    index : (h, w) int32 ndarray
+        The texture pixel at each grid pixel, −1 for none.
+    out : (h, w, C2) float32 ndarray, C2 ≥ C
+        Channels ``C`` and up are left as they are.
+
+    Returns
+    -------
+    ndarray
+        ``out``.
+    """
+    t = np.ascontiguousarray(tex, dtype=np.float32)
+    if t.ndim != 2 or index.ndim != 2 or index.dtype != np.int32:
+        raise InputError("tex must be (P, C) and index an (h, w) int32 array")
+    if out.dtype != np.float32 or out.shape[:2] != index.shape or out.shape[2] < t.shape[1]:
+        raise InputError(f"out must be an {(*index.shape, t.shape[1])} or wider float32 array")
+    if index.size and int(index.max()) >= len(t):
+        raise InputError(f"index refers past the texture's {len(t)} pixels")
+    _scatter_texture(t, index, out, t.shape[1])
+    return out
