@@ -13,8 +13,9 @@ cavity colour in proportion to how much it was stretched.
 
 All of it runs as one pass over the destination mesh (:func:`~espace_live.face.warp.warp_blend`):
 each pixel reads the input once, the reference frame once (Δg and the soft mask share it) and
-is written once; at 1280×720 that is ≈ 1 ms a frame less than the warp, texture render, mask
-warp and composite as four passes (measured with the profiler on the pipeline's clip).
+is written once. On the pipeline benchmark's 1280×720 clip (77k face pixels) the pixel work
+fell from ≈ 3.7 ms a frame as four passes (warp, texture render, mask warp, composite;
+profiled) to 1.8 ms (``bench warp`` compares the two at 640×480).
 """
 
 from __future__ import annotations

@@ -132,7 +132,9 @@ def _render(result: dict[str, Any]) -> str:
     lines = [
         "Input: a synthetic-actor clip (happy, speaking; H.264 + AAC, 30 fps) restyled to "
         "neutral with `models/default`; `--passthrough` runs interleaved with the restyle "
-        f"runs; medians of {result['runs']} runs.",
+        f"runs; medians of {result['runs']} runs. As `espace-live run` does, each restyle run "
+        "loads its landmarker and tracker (`Restyler.prepare`) before the input opens and the "
+        "clock starts; the start-up line below times the whole command.",
         "",
         "| size | file → file fps | passthrough | ratio | file → null fps | passthrough | ratio |",
         "|---|---|---|---|---|---|---|",

@@ -24,7 +24,15 @@ def time_run(
     stage: pipeline.Stage | None = None,
     **sink_options: Any,
 ) -> pipeline.PipelineStats:
-    """Run ``input_path`` through ``stage`` into ``output`` exactly as ``espace-live run`` does."""
+    """Run ``input_path`` through ``stage`` into ``output`` exactly as ``espace-live run`` does.
+
+    That includes the stage's ``prepare()`` (the Restyler loads its landmarker and builds its
+    tracker, ≈ 0.2–0.3 s) before the input opens and the pipeline's clock starts; start-up is
+    measured on its own (``bench pipeline``'s start-up row, the whole ``espace-live run``).
+    """
+    prepare = getattr(stage, "prepare", None)
+    if callable(prepare):
+        prepare()
     with open_source(str(input_path)) as src:
         sink = open_sink(output, audio_stream=src.audio_stream, fps=src.video.fps,
                          rotation=src.video.rotation, **sink_options)
