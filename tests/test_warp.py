@@ -440,20 +440,8 @@ def test_composite_touches_only_the_bbox(smooth, noise) -> None:
 
 def test_live_chain_restyle_shape_and_texture(sampler, smooth) -> None:
     """Warp the face to a new shape, add a texture change, composite with the warped mask."""
-    pts = apply_similarity(similarity_matrix(1.4, 0.0, (70.0, 30.0)), sampler.ref_points)
-    new = pts.copy()
-    new[:, 1] += 2.0 * np.sin(new[:, 0] / 20.0)  # a smooth shape change
-    rng = np.random.default_rng(2)
-    delta = (10.0 + rng.normal(0, 3, (sampler.n_pixels, 3))).astype(np.float32)
-    soft = W.reference_soft_mask(sampler, feather_px=5)
-
-    frame = smooth.copy()
-    warped = frame.copy()
-    W.warp_piecewise_affine(frame, pts, new, sampler.triangles, out=warped)
-    W.render_texture(sampler, delta, new, out=warped, mode="add")
-    alpha = np.zeros((H, WIDTH), np.float32)
-    box = W.warp_soft_mask(sampler, soft, new, out=alpha)
-    W.composite(frame, warped, alpha, bbox=box)
+    pts, new, delta, soft, _ref = _live_chain(sampler, angle=0.0)
+    frame, alpha, _box = _four_passes(sampler, smooth, pts, new, delta, soft)
     full = alpha == 1.0
     assert full.sum() > 5000
     np.testing.assert_array_equal(frame[alpha == 0], smooth[alpha == 0])
@@ -464,10 +452,12 @@ def test_live_chain_restyle_shape_and_texture(sampler, smooth) -> None:
     assert abs(diff.mean() - 10) < 0.5
 
 
-def _live_chain(sampler, smooth):
-    pts = apply_similarity(similarity_matrix(1.4, 0.1, (70.0, 30.0)), sampler.ref_points)
+def _live_chain(sampler, *, angle: float = 0.1):
+    """The face in the image (scale 1.4, ``angle``), a smooth shape change, a texture change
+    of about 10, the soft mask, and Δg with the mask as warp_blend's reference image."""
+    pts = apply_similarity(similarity_matrix(1.4, angle, (70.0, 30.0)), sampler.ref_points)
     new = pts.copy()
-    new[:, 1] += 2.0 * np.sin(new[:, 0] / 20.0)
+    new[:, 1] += 2.0 * np.sin(new[:, 0] / 20.0)  # a smooth shape change
     rng = np.random.default_rng(2)
     delta = (10.0 + rng.normal(0, 3, (sampler.n_pixels, 3))).astype(np.float32)
     soft = W.reference_soft_mask(sampler, feather_px=5)
@@ -479,17 +469,23 @@ def _live_chain(sampler, smooth):
     return pts, new, delta, soft, ref
 
 
-def test_warp_blend_is_the_live_chain_in_one_pass(sampler, smooth) -> None:
-    """The fused pass against warp + texture add + mask warp + composite: the same frame up
-    to the chain's two intermediate roundings to uint8."""
-    pts, new, delta, soft, ref = _live_chain(sampler, smooth)
-    chain = smooth.copy()
-    warped = smooth.copy()
-    W.warp_piecewise_affine(smooth, pts, new, sampler.triangles, out=warped)
+def _four_passes(sampler, image, pts, new, delta, soft):
+    """The live chain as separate passes: warp, texture add, mask warp, composite."""
+    frame = image.copy()
+    warped = image.copy()
+    W.warp_piecewise_affine(image, pts, new, sampler.triangles, out=warped)
     W.render_texture(sampler, delta, new, out=warped, mode="add")
     alpha = np.zeros((H, WIDTH), np.float32)
     box = W.warp_soft_mask(sampler, soft, new, out=alpha)
-    W.composite(chain, warped, alpha, bbox=box)
+    W.composite(frame, warped, alpha, bbox=box)
+    return frame, alpha, box
+
+
+def test_warp_blend_is_the_live_chain_in_one_pass(sampler, smooth) -> None:
+    """The fused pass against warp + texture add + mask warp + composite: the same frame up
+    to the chain's two intermediate roundings to uint8."""
+    pts, new, delta, soft, ref = _live_chain(sampler)
+    chain, alpha, box = _four_passes(sampler, smooth, pts, new, delta, soft)
 
     fused = smooth.copy()
     W.warp_blend(smooth, pts, new, sampler, ref, out=fused, bbox=box)
@@ -502,7 +498,7 @@ def test_warp_blend_is_the_live_chain_in_one_pass(sampler, smooth) -> None:
 
 
 def test_warp_blend_opacity_spans_and_cavity(sampler, smooth) -> None:
-    pts, new, _delta, _soft, ref = _live_chain(sampler, smooth)
+    pts, new, _delta, _soft, ref = _live_chain(sampler)
     box = W.mesh_bbox(new, shape=smooth.shape, margin=2)
     out = smooth.copy()
     W.warp_blend(smooth, pts, new, sampler, ref, out=out, bbox=box, opacity=0.0)

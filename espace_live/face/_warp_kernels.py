@@ -144,22 +144,33 @@ def _affine_from(inv, e0, e1, e2, pts, i0, i1, i2, j):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _fixed_weights(sx, sy, u0, v0):
+    """The four integer bilinear weights (summing to ``_ONE²``) of ``(sx, sy)`` in the texel
+    square whose top-left is ``(u0, v0)``."""
+    iax = int((sx - u0) * _ONE + 0.5)
+    iay = int((sy - v0) * _ONE + 0.5)
+    return (_ONE - iax) * (_ONE - iay), iax * (_ONE - iay), (_ONE - iax) * iay, iax * iay
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fixed_sum(src, u0, v0, u1, v1, ch, wts):
+    """Channel ``ch`` of a uint8 image, bilinear with :func:`_fixed_weights`, times ``_ONE²``."""
+    w00, w01, w10, w11 = wts
+    return (
+        w00 * np.int32(src[v0, u0, ch])
+        + w01 * np.int32(src[v0, u1, ch])
+        + w10 * np.int32(src[v1, u0, ch])
+        + w11 * np.int32(src[v1, u1, ch])
+    )
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _px_fixed(src, out, y, x, u0, v0, sx, sy, nch):
     """One uint8 → uint8 bilinear pixel with integer weights (``nch`` a literal where it can be,
     so that the channel loop unrolls)."""
-    iax = int((sx - u0) * _ONE + 0.5)
-    iay = int((sy - v0) * _ONE + 0.5)
-    w00 = (_ONE - iax) * (_ONE - iay)
-    w01 = iax * (_ONE - iay)
-    w10 = (_ONE - iax) * iay
-    w11 = iax * iay
+    wts = _fixed_weights(sx, sy, u0, v0)
     for ch in range(nch):
-        acc = (
-            w00 * np.int32(src[v0, u0, ch])
-            + w01 * np.int32(src[v0, u0 + 1, ch])
-            + w10 * np.int32(src[v0 + 1, u0, ch])
-            + w11 * np.int32(src[v0 + 1, u0 + 1, ch])
-        )
+        acc = _fixed_sum(src, u0, v0, u0 + 1, v0 + 1, ch, wts)
         out[y, x, ch] = (acc + _HALF) >> (2 * _FRAC_BITS)
 
 
@@ -505,17 +516,10 @@ def _warp_blend_kernel(
                 v0 = np.uint32(min(int(sy), h - 2))
                 u1 = u0 + np.uint32(1)
                 v1 = v0 + np.uint32(1)
-                iax = int((sx - u0) * _ONE + 0.5)
-                iay = int((sy - v0) * _ONE + 0.5)
-                w00 = (_ONE - iax) * (_ONE - iay)
-                w01 = iax * (_ONE - iay)
-                w10 = (_ONE - iax) * iay
-                w11 = iax * iay
+                wts = _fixed_weights(sx, sy, u0, v0)
                 dark = k > 0.0 and cavity[y, x] > 0
                 for ch in range(3):
-                    acc = (w00 * np.int32(image[v0, u0, ch]) + w01 * np.int32(image[v0, u1, ch])
-                           + w10 * np.int32(image[v1, u0, ch]) + w11 * np.int32(image[v1, u1, ch]))
-                    s = np.float32(acc) * scale
+                    s = np.float32(_fixed_sum(image, u0, v0, u1, v1, ch, wts)) * scale
                     if dark:
                         s += k * (np.float32(cavity_rgb[ch]) - s)
                     g0 = ref_tex[iv, iu, ch]
