@@ -99,9 +99,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--texture-strength",
         type=float,
-        default=0.5,
+        default=1.0,
         metavar="X",
-        help="scale of the texture change relative to --strength (default 0.5)",
+        help="scale of the texture change relative to --strength, on top of the model's own "
+        "learnt gain (default 1)",
     )
     p.add_argument(
         "--lookahead",
@@ -178,14 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--take", action="append", required=True, metavar="STYLE=PATH")
     train.add_argument("-o", "--output", required=True, metavar="MODEL_DIR")
     train.add_argument("--reference", metavar="STYLE")
-    train.add_argument("--shape-modes", type=_int_range(1, 400), default=64)
-    train.add_argument("--texture-modes", type=_int_range(1, 400), default=16)
-    train.add_argument("--content-dim", type=_int_range(1, 400), default=20)
+    train.add_argument("--shape-modes", type=_int_range(1, 400), default=None,
+                       help="Ks (default: chosen by cross-validation, at most 64)")
+    train.add_argument("--texture-modes", type=_int_range(1, 400), default=None,
+                       help="Kg per channel (default: chosen by cross-validation, at most 16)")
+    train.add_argument("--content-dim", type=_int_range(1, 400), default=None,
+                       help="J (default: chosen by cross-validation)")
     train.add_argument("--style-dim", type=_int_range(1, 64), default=None, metavar="I")
     train.add_argument("--bundle", type=_int_range(1, 15), default=3)
     train.add_argument("--debug", action="store_true")
 
     synth = sub.add_parser("synth", help="render a synthetic talking-face clip with ground truth")
+    synth.add_argument("--actor", default=None, metavar="NAME",
+                       help="the actor (default astronaut; see docs/synth.md)")
     synth.add_argument("--style", default="neutral")
     group = synth.add_mutually_exclusive_group()
     group.add_argument("--passage", default=None, metavar="NAME")

@@ -33,6 +33,7 @@ from espace_live.face import mesh as face_mesh
 from espace_live.learn import export
 from espace_live.learn.appearance import AppearanceModel
 from espace_live.learn.bilinear import AsymmetricModel, SymmetricModel
+from espace_live.learn.posture import POSTURE_DIMS, PostureFrame
 
 __all__ = [
     "ARRAYS_FILE",
@@ -227,6 +228,8 @@ def write_model_folder(
     soft_mask_feather_px: float = 6.0,
     basis_dtype: export.BasisDType = "float32",
     residual_measure: str = "tracker_residual",
+    restyle: Mapping[str, float] | None = None,
+    posture: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write a model folder: four graphs, ``arrays.npz`` and, last, ``manifest.json``.
 
@@ -266,6 +269,12 @@ def write_model_folder(
         What ``residual_threshold`` thresholds: ``"tracker_residual"`` (the eigen-tracker's
         ``Fit.residual``, RMS grey level after projecting out the texture modes, a bias and a
         gain) or ``"texture_rms"`` (:func:`~espace_live.learn.appearance.texture_residual`).
+    restyle : mapping, optional
+        ``shape_gain`` and ``texture_gain``: how far the live restyle carries the predicted
+        change of each block at strength 1 (learnt by cross-validation; default 1 each).
+    posture : mapping, optional
+        The posture block y carries after the appearance code (``learn.posture``): ``weight``,
+        ``point`` (reference-frame x, y) and ``iod``; None: y carries no posture.
 
     Returns
     -------
@@ -276,7 +285,7 @@ def write_model_folder(
     names = [str(s) for s in styles]
     s_count, mk, j = asymmetric.W.shape
     m = int(bundle)
-    k = appearance.K
+    k = appearance.K + (POSTURE_DIMS if posture else 0)
     if len(names) != s_count or len(set(names)) != len(names) or not all(names):
         raise UsageError(f"need {s_count} distinct, non-empty style names, got {names}")
     if m < 1 or mk != m * k:
@@ -356,7 +365,7 @@ def write_model_folder(
         "format": "espace-live model",
         "styles": names,
         "S": s_count,
-        "K": k,
+        "K": appearance.K,
         "Ks": app.Ks,
         "Kg": app.Kg,
         "J": j,
@@ -389,6 +398,11 @@ def write_model_folder(
         },
         "residual_threshold": float(residual_threshold),
         "residual_measure": str(residual_measure),
+        "restyle": {k: float(v) for k, v in (restyle or {"shape_gain": 1.0,
+                                                          "texture_gain": 1.0}).items()},
+        **({"posture": {"dims": POSTURE_DIMS, "weight": float(posture["weight"]),
+                        "point": [float(v) for v in posture["point"]],
+                        "iod": float(posture["iod"])}} if posture else {}),
         "training": _jsonable(dict(stats), "stats"),
         "files": files,
     }
@@ -431,7 +445,22 @@ class Model:
 
     @property
     def K(self) -> int:
-        return int(self.manifest["K"])
+        """Length of y: the appearance code, then the posture block if the model carries one."""
+        return int(self.manifest["K"]) + (POSTURE_DIMS if self.posture is not None else 0)
+
+    @property
+    def posture(self) -> PostureFrame | None:
+        """Where the model measures postures (None: y carries no posture)."""
+        p = self.manifest.get("posture")
+        if not p:
+            return None
+        return PostureFrame(point=(float(p["point"][0]), float(p["point"][1])),
+                            iod=float(p["iod"]))
+
+    @property
+    def posture_weight(self) -> float:
+        p = self.manifest.get("posture")
+        return float(p["weight"]) if p else 0.0
 
     @property
     def J(self) -> int:
@@ -540,8 +569,10 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
 _MANIFEST_KEYS = {
     "": {"C", "I", "J", "K", "Kg", "Ks", "S", "appearance", "auto_style", "basis_dtype",
          "bundle", "colour", "files", "format", SEAL_KEY, "mesh", "n_pixels", "n_points",
-         "residual_measure", "residual_threshold", "schema_version", "styles", "training",
-         "wg", "ws"},
+         "posture", "residual_measure", "residual_threshold", "restyle", "schema_version",
+         "styles", "training", "wg", "ws"},
+    "restyle": {"shape_gain", "texture_gain"},
+    "posture": {"dims", "iod", "point", "weight"},
     "mesh": {"pose_points", "ref_shape", "ref_size", "soft_mask", "subset", "triangles"},
     "appearance": {"n_frames", "shape_explained", "texture_explained"},
     "auto_style": {"dim", "margin", "window"},
@@ -607,8 +638,8 @@ def _load_arrays(data: bytes) -> dict[str, np.ndarray]:
 
 
 def _expected_arrays(d: Mapping[str, int]) -> dict[str, tuple[int, ...]]:
-    n, p, ks, kg, k = d["n"], d["P"], d["Ks"], d["Kg"], d["K"]
-    s, mk, j, i, c = d["S"], d["M"] * d["K"], d["J"], d["I"], d["C"]
+    n, p, ks, kg, k = d["n"], d["P"], d["Ks"], d["Kg"], d["K"] + d["Y"]
+    s, mk, j, i, c = d["S"], d["M"] * k, d["J"], d["I"], d["C"]
     return {
         "subset": (n,),
         "triangles": (d["T"], 3),
@@ -636,6 +667,7 @@ def _expected_graphs(
     d: Mapping[str, int],
 ) -> dict[str, tuple[dict[str, tuple[int, ...]], dict[str, tuple[int, ...]]]]:
     n, p, k, s, m = d["n"], d["P"], d["K"], d["S"], d["M"]
+    ky = k + d["Y"]  # y with its posture block, if any
     return {
         "encode": ({"shape": (n, 2), "texture": (p, 3)}, {"y": (k,)}),
         "decode": (
@@ -643,10 +675,10 @@ def _expected_graphs(
             {"shape": (n, 2), "texture": (p, 3), "shape_delta": (n, 2), "texture_delta": (p, 3)},
         ),
         "restyle": (
-            {"bundle": (m * k,), "source_weights": (s,), "target_weights": (s,)},
-            {"delta": (m, k), "absolute": (m, k)},
+            {"bundle": (m * ky,), "source_weights": (s,), "target_weights": (s,)},
+            {"delta": (m, ky), "absolute": (m, ky)},
         ),
-        "style_residuals": ({"bundle": (m * k,)}, {"residual": (s,)}),
+        "style_residuals": ({"bundle": (m * ky,)}, {"residual": (s,)}),
     }
 
 
@@ -726,6 +758,16 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     dims["n"] = _need(manifest, "n_points", int)
     dims["P"] = _need(manifest, "n_pixels", int)
     dims["Ja"] = _need(_need(manifest, "auto_style", dict), "dim", int)
+    posture = manifest.get("posture")
+    if posture is not None and not (
+        isinstance(posture, dict) and posture.get("dims") == POSTURE_DIMS
+        and isinstance(posture.get("weight"), int | float) and posture["weight"] > 0
+        and isinstance(posture.get("iod"), int | float) and posture["iod"] > 0
+        and isinstance(posture.get("point"), list) and len(posture["point"]) == 2
+    ):
+        raise _fail(f"{MANIFEST_FILE}: posture needs dims {POSTURE_DIMS}, a positive weight "
+                    "and iod, and a point")
+    dims["Y"] = POSTURE_DIMS if posture else 0
     tris = mesh.get("triangles")
     dims["T"] = len(tris) if isinstance(tris, list) else -1
     if dims["S"] != len(styles) or dims["K"] != dims["Ks"] + 3 * dims["Kg"]:

@@ -40,6 +40,7 @@ from espace_live.learn.appearance import (
     normalise,
     texture_gain,
 )
+from espace_live.learn.posture import RunningRest, head_similarity
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.samples import Samples
@@ -79,6 +80,9 @@ PREVIOUS_BUNDLE_WEIGHT = 0.5
 #: ``a`` (a lag of (1 − a) / a ≈ 0.4 frame): on rabbit the jitter ratio went from 1.20 to 1.15
 #: and the residual ratio from 0.658 to 0.667.
 DELTA_SMOOTHING = 0.7
+#: The change's gains of a model trained before they were learnt (its texture change was
+#: carried at half strength, docs/method.md).
+LEGACY_GAINS = {"shape_gain": 1.0, "texture_gain": 0.5}
 
 
 @dataclass
@@ -143,8 +147,9 @@ class Restyler:
         Output the model's reconstruction of the target (the paper's eq. 13) instead of the
         input plus the change.
     texture_strength : float
-        Scale of the texture part of the change, relative to ``strength`` (docs/method.md: the
-        predicted texture change is noisier than the shape change; 0.5 measured best).
+        Scale of the texture part of the change, relative to ``strength``. The model's own
+        gains (manifest ``restyle``: learnt by cross-validation on the takes) apply on top; a
+        model without them is read with the earlier fixed texture gain of 0.5.
     tracking : {"eigen", "landmarks"}
         Where the face's points come from each frame. ``"eigen"``: the eigen-tracker follows the
         face from its previous fit, and every :data:`CHECK_PERIOD` frames (or when its fit looks
@@ -180,7 +185,7 @@ class Restyler:
         strength: float = 1.0,
         lookahead: int | None = None,
         absolute: bool = False,
-        texture_strength: float = 0.5,
+        texture_strength: float = 1.0,
         tracking: str = "eigen",
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
@@ -248,6 +253,12 @@ class Restyler:
         self._last_dy = np.zeros(m.K, np.float32)
         self._last_dy_for = -1
         self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
+        gains = m.manifest.get("restyle", LEGACY_GAINS)
+        self._gain = np.ones(m.K, np.float32)  # the posture block's change is carried as is
+        self._gain[: m.appearance.K] = np.float32(gains["texture_gain"])
+        self._gain[: m.appearance.Ks] = np.float32(gains["shape_gain"])
+        # The head's posture about its running rest, when the model carries it (DESIGN §1).
+        self._rest = RunningRest(m.posture) if m.posture is not None else None
 
     # -- the public API ------------------------------------------------------------------------
 
@@ -287,6 +298,9 @@ class Restyler:
             )
             x, entry.pose = normalise(app, fit.points)
             entry.y = encode_normalised(app, x, tex)
+            if self._rest is not None:
+                posture = self._rest.update(entry.pose) * self.model.posture_weight
+                entry.y = np.concatenate([entry.y, posture.astype(np.float32)])
             entry.gain = float(texture_gain(app, tex))
         self._entries.append(entry)
         out = []
@@ -378,6 +392,11 @@ class Restyler:
             fit = self._tracker.start(image, face.landmarks)
             return fit if fit.residual < at.residual else at
         fit = self._tracker.start(image, face.landmarks)
+        if not np.isfinite(fit.residual):
+            # The short fit collapsed (face.tracker.MAX_SCALE_CHANGE): the landmarker's points
+            # and their own residual stand, and the tracker restarts from them next frame.
+            self._tracker.reset()
+            return self._tracker.measure(image, face.landmarks)
         if self.tracking == "landmarks":
             at = self._tracker.measure(image, face.landmarks)
             fit = replace(at, residual=fit.residual)
@@ -455,6 +474,8 @@ class Restyler:
         self._since_acquire = 0
         if self._tracker is not None:
             self._tracker.reset()
+        if self._rest is not None:
+            self._rest.reset()
 
     # -- emitting ------------------------------------------------------------------------------
 
@@ -484,7 +505,8 @@ class Restyler:
             dy = self.strength * ((self.target - source).astype(np.float32) @ mean_y)
         else:
             delta, absolute = m.restyle(bundle, source, self.target)
-            dy = absolute[slot] - y if self.absolute else self._averaged(delta, slot, source)
+            dy = (absolute[slot] - y if self.absolute
+                  else self._averaged(delta, slot, source) * self._gain)
         if self._delta_hook is not None:
             dy = np.asarray(self._delta_hook(entry.frame.index, y, dy), np.float32)
         self.stats.restyle_s.append(time.perf_counter() - t0)
@@ -540,14 +562,21 @@ class Restyler:
         image = entry.frame.image
         if self._synth is None or self._synth.shape != image.shape:
             if self._synthesis_mesh is None:
-                self._synthesis_mesh = build_synthesis_mesh(m.appearance.ref_shape)
+                self._synthesis_mesh = build_synthesis_mesh(m.appearance.ref_shape,
+                                                            head=m.posture is not None)
             self._synth = Synthesizer(self._synthesis_mesh, m.appearance.sampler, image.shape)
         assert entry.pose is not None
-        dx_ref, dg = delta_to_shape_texture(m.appearance, dy)
+        ka = m.appearance.K
+        dx_ref, dg = delta_to_shape_texture(m.appearance, dy[:ka])
         linear = entry.pose[:, :2].astype(np.float32)
         dst = fit.points + dx_ref.astype(np.float32) @ linear.T
+        head = None
+        if m.posture is not None:
+            head = head_similarity(dy[ka:] / m.posture_weight, entry.pose, m.posture)
+            dst = dst @ head[:, :2].T.astype(np.float32) + head[:, 2].astype(np.float32)
         dg = dg * np.float32(self.texture_strength / entry.gain)
-        out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade)
+        out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade,
+                                    head=head)
         return out
 
 

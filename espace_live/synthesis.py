@@ -46,6 +46,11 @@ RING_MARGIN = 0.06
 #: mesh past the ring, and the background must stay the input's (DESIGN §3.5: 25 px).
 CLIP_PX = 5.0
 FEATHER = 0.06  # of the face size, in the reference frame
+#: A model that carries posture moves the whole head: the ring then moves with the face and a
+#: second, fixed ring this far outside it (a share of the face size) takes the displacement
+#: back to zero across the hair, ears and neck, so the background beyond it stays the input's.
+HEAD_MARGIN = 0.35
+HEAD_RING_POINTS = 32
 #: What a mouth opened wider than the input's is darkened towards (RGB).
 CAVITY_RGB = (40.0, 18.0, 20.0)
 
@@ -68,6 +73,10 @@ class SynthesisMesh:
         1 over the face, feathered to 0 at the ring.
     n_face : int
         n, the number of appearance-mesh points.
+    n_moving : int
+        Points that move with the head (the face and, with a head ring, the first ring).
+    margin : float
+        How far outside the face (a share of its size) the mesh reaches.
     origin : (2,) int ndarray
         Pixel (0, 0) of the mask sampler's frame in the appearance reference frame, x, y: the
         two frames share their pixel grid.
@@ -80,31 +89,45 @@ class SynthesisMesh:
     soft_mask: np.ndarray
     n_face: int
     origin: np.ndarray
+    n_moving: int = 0
+    margin: float = RING_MARGIN
 
 
-def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
+def _ring(centre: np.ndarray, oval: np.ndarray, count: int, offset: float) -> np.ndarray:
+    """``count`` points following the face oval outwards by ``offset`` reference pixels."""
+    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    radial = oval - centre
+    theta = np.arctan2(radial[:, 1], radial[:, 0])
+    radius = np.hypot(radial[:, 0], radial[:, 1])
+    order = np.argsort(theta)
+    r_at = np.interp(angles, theta[order], radius[order], period=2 * np.pi)
+    return centre + np.stack([np.cos(angles), np.sin(angles)], axis=1) * (r_at + offset)[:, None]
+
+
+def build_synthesis_mesh(ref_shape: np.ndarray, *, head: bool = False) -> SynthesisMesh:
     """Build the extended mesh around a reference-frame mean shape.
 
     Parameters
     ----------
     ref_shape : (n, 2) ndarray
         The appearance model's mean shape, x, y, in SUBSET order.
+    head : bool
+        Add the fixed head ring (:data:`HEAD_MARGIN`) so the face and the first ring can move
+        as a whole head.
     """
     ref = np.asarray(ref_shape, np.float64)
     n = len(ref)
     oval = ref[mesh.REGION_POSITIONS["face_oval"]]
     centre = oval.mean(axis=0)
     size = float(np.ptp(oval, axis=0).max())
-    angles = np.linspace(0, 2 * np.pi, RING_POINTS, endpoint=False)
     # The ring follows the face oval outwards, so it stays close to the face everywhere.
-    radial = oval - centre
-    theta = np.arctan2(radial[:, 1], radial[:, 0])
-    radius = np.hypot(radial[:, 0], radial[:, 1])
-    order = np.argsort(theta)
-    r_at = np.interp(angles, theta[order], radius[order], period=2 * np.pi)
-    r_ring = r_at + RING_MARGIN * size
-    ring = centre + np.stack([np.cos(angles), np.sin(angles)], axis=1) * r_ring[:, None]
-    pts = np.vstack([ref, ring])
+    ring = _ring(centre, oval, RING_POINTS, RING_MARGIN * size)
+    rings = [ring]
+    margin = RING_MARGIN
+    if head:
+        margin = RING_MARGIN + HEAD_MARGIN
+        rings.append(_ring(centre, oval, HEAD_RING_POINTS, margin * size))
+    pts = np.vstack([ref, *rings])
     tri = Delaunay(pts).simplices.astype(np.int32)
     inner = mesh.REGION_POSITIONS["inner_lips"]
     inner_set = set(inner.tolist())
@@ -126,6 +149,8 @@ def build_synthesis_mesh(ref_shape: np.ndarray) -> SynthesisMesh:
         soft_mask=soft,
         n_face=n,
         origin=shift.astype(np.int64),
+        n_moving=n + (RING_POINTS if head else 0),
+        margin=margin,
     )
 
 
@@ -162,12 +187,17 @@ class Synthesizer:
         self.last_composite_s = 0.0
 
     def extended_points(self, face_points: np.ndarray, pose: np.ndarray,
-                        out: np.ndarray) -> np.ndarray:
-        """Face points followed by the ring anchors mapped to the image by ``pose``."""
+                        out: np.ndarray, head: np.ndarray | None = None) -> np.ndarray:
+        """Face points followed by the ring anchors mapped to the image by ``pose``; ``head``
+        (a (2, 3) image similarity) moves the rings that move with the head."""
         n = self.mesh.n_face
         out[:n] = face_points
         ring = self.mesh.ref_points[n:]
         out[n:] = ring @ pose[:, :2].T.astype(np.float32) + pose[:, 2].astype(np.float32)
+        if head is not None and self.mesh.n_moving > n:
+            moving = out[n : self.mesh.n_moving]
+            moving[...] = moving @ head[:, :2].T.astype(np.float32) + head[:, 2].astype(
+                np.float32)
         return out
 
     def render(
@@ -180,6 +210,7 @@ class Synthesizer:
         *,
         opacity: float = 1.0,
         out: np.ndarray | None = None,
+        head: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """Warp the input face from ``src_points`` to ``dst_points``, add Δg, composite.
 
@@ -197,6 +228,9 @@ class Synthesizer:
             Scales the soft mask (the fade-in after a re-acquired track).
         out : (H, W, 3) uint8 ndarray, optional
             Receives the result (default: a copy of ``image``).
+        head : (2, 3) ndarray, optional
+            An image similarity that moves the head: ``dst_points`` already carry it; with a
+            head ring (:func:`build_synthesis_mesh`) the first ring follows it too.
 
         Returns
         -------
@@ -209,7 +243,7 @@ class Synthesizer:
         elif out is not image:
             np.copyto(out, image)
         src = self.extended_points(np.asarray(src_points, np.float32), pose, self._src)
-        dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst)
+        dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst, head)
         box = mesh_bbox(np.vstack([src, dst]), shape=image.shape, margin=2)
         spans = self._clip_spans(src[: self.mesh.n_face], box)
         darken = self._mouth_cavity(src, dst, box)
@@ -228,7 +262,7 @@ class Synthesizer:
         return out, box
 
     def _clip_spans(self, face: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-        """Per row of ``box``, the columns within the ring's margin + :data:`CLIP_PX` of the
+        """Per row of ``box``, the columns within the mesh's margin + :data:`CLIP_PX` of the
         input face's hull: nothing beyond them may change.
 
         The hull's vertices move outwards from its centre by that distance: every point of the
@@ -238,7 +272,7 @@ class Synthesizer:
         radial = hull - hull.mean(axis=0)
         length = np.maximum(np.hypot(radial[:, 0], radial[:, 1]), 1e-3)[:, None]
         size = float(np.ptp(hull, axis=0).max())
-        grown = hull + radial / length * np.float32(RING_MARGIN * size + CLIP_PX)
+        grown = hull + radial / length * np.float32(self.mesh.margin * size + CLIP_PX)
         y0, y1 = box[1], box[3]
         return convex_row_spans(grown, y0=y0, y1=y1, out=self._spans[: y1 - y0])
 

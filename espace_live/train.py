@@ -24,8 +24,14 @@ from espace_live.errors import InputError, NoFaceError, UsageError
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import SUBSET
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
-from espace_live.learn import align, bilinear
-from espace_live.learn.appearance import AppearanceModel, fit_appearance_codes
+from espace_live.learn import align, bilinear, capacity
+from espace_live.learn.appearance import (
+    AppearanceModel,
+    fit_appearance_codes,
+    recode,
+    truncate_appearance,
+)
+from espace_live.learn.posture import posture_frame, take_postures
 from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -63,23 +69,48 @@ class TakeData:
         return int(np.isnan(self.points[:, 0, 0]).sum())
 
 
+@dataclass(frozen=True, eq=False)
+class TakeTruth:
+    """Ground truth of a synthetic take, for the oracle (DESIGN §3.5): what the trainer uses
+    instead of its own landmarks and audio alignment.
+
+    Attributes
+    ----------
+    points : (T, n, 2) float32 ndarray
+        Mesh-subset points of every frame (x, y pixels).
+    content_time : (T,) float64 ndarray
+        Position in the text of every frame (the sidecar's ``content_time``).
+    """
+
+    points: np.ndarray
+    content_time: np.ndarray
+
+
 @dataclass(frozen=True)
 class TrainOptions:
     """The trainer's dimensions and choices (the ``train`` subcommand's options)."""
 
-    #: Ks; 64 measured best on a held-out passage (docs/method.md; DESIGN §3.1 says 32).
-    shape_modes: int = 64
-    texture_modes: int = 16
-    #: J; 20 measured best on a held-out passage (docs/method.md; DESIGN §3.1 says 10).
-    content_dim: int = 20
+    #: Ks, Kg (per channel), J and the ridge: None chooses each by cross-validation on the takes
+    #: (:mod:`espace_live.learn.capacity`; DESIGN §1), within :attr:`max_shape_modes` and
+    #: :attr:`max_texture_modes`; a number fixes it.
+    shape_modes: int | None = None
+    texture_modes: int | None = None
+    content_dim: int | None = None
     style_dim: int | None = None
     bundle: int = 3
     reference: str | None = None
     dtw_band: float = 0.15
     #: Ridge of the content estimate, relative to each style block's largest singular value
     #: (docs/method.md: with the plain pseudo-inverse, held-out takes came out worse than
-    #: untouched; 0.15 measured best with J = 20).
-    ridge: float = 0.15
+    #: untouched). None: cross-validated.
+    ridge: float | None = None
+    #: The appearance fit's modes, the most the validation may keep.
+    max_shape_modes: int = 64
+    max_texture_modes: int = 16
+    #: Learn the change's gain per block (shape, texture) by cross-validation; False: 1.
+    learn_gains: bool = True
+    #: Whether y carries the head's posture (DESIGN §1): None lets the validation decide.
+    posture: bool | None = None
     basis_dtype: str = "float16"
     #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
     #: points"): fit the appearance model, fit it back to every training frame from the
@@ -106,6 +137,11 @@ def parse_takes(specs: Sequence[str]) -> list[Take]:
         if not t.path.exists():
             raise InputError(f"no such file: {t.path}")
     return takes
+
+
+def _fps(path: Path) -> float:
+    with open_source(str(path)) as src:
+        return float(src.video.fps or 30.0)
 
 
 def _frames(path: Path) -> Iterator[Frame]:
@@ -261,12 +297,50 @@ def residual_threshold(
     return float(np.median(r) * THRESHOLD_FACTOR), r
 
 
+def _capacity(app: AppearanceModel, columns: np.ndarray, opts: TrainOptions,
+              postures: np.ndarray) -> capacity.CapacityChoice | None:
+    """Cross-validate what the options leave open (None when they fix everything)."""
+    fixed = (opts.shape_modes, opts.texture_modes, opts.content_dim, opts.ridge, opts.posture)
+    if all(v is not None for v in fixed) and not opts.learn_gains:
+        return None
+    s, c, _ = columns.shape
+    bs = columns[:, :, : app.Ks] / app.ws
+    bg = (columns[:, :, app.Ks :] / app.wg).reshape(s, c, 3, app.Kg)
+    grid = capacity.default_grid(max_shape=app.Ks, max_texture=app.Kg, n_columns=c // 2,
+                                 posture=opts.posture is not False)
+    cands = [g for g in grid
+             if (opts.shape_modes is None or g.shape_modes == opts.shape_modes)
+             and (opts.texture_modes is None or g.texture_modes == opts.texture_modes)
+             and (opts.content_dim is None or g.content_dim == opts.content_dim)
+             and (opts.ridge is None or g.ridge == opts.ridge)
+             and (opts.posture is not True or g.posture_weight > 0)]
+    if not cands:
+        cands = [capacity.Capacity(opts.shape_modes or app.Ks, opts.texture_modes or app.Kg,
+                                   opts.content_dim or 10, opts.ridge or 0.15,
+                                   1.0 if opts.posture else 0.0)]
+    slot = opts.bundle - 1 - (opts.bundle - 1) // 2  # the frame the default look-ahead emits
+    return capacity.choose_capacity(bs, bg, app.shape_var, app.tex_var, bundle=opts.bundle,
+                                    slot=slot, candidates=cands, bp=postures)
+
+
+def _capacity_stats(choice: capacity.CapacityChoice | None) -> dict[str, Any]:
+    if choice is None:
+        return {"validated": False}
+    keys = ("shape_modes", "texture_modes", "content_dim", "ridge", "posture_weight", "error",
+            "shape_gain", "texture_gain")
+    return {"validated": True, "error": round(choice.error, 5),
+            "candidates": len(choice.curve),
+            "curve": [{k: (round(r[k], 5) if isinstance(r[k], float) else r[k]) for k in keys}
+                      for r in choice.curve[:12]]}
+
+
 def train(
     takes: Sequence[Take],
     out_dir: str | Path,
     *,
     options: TrainOptions | None = None,
     progress: Callable[[str], None] | None = None,
+    truth: Sequence[TakeTruth] | None = None,
 ) -> dict[str, Any]:
     """Train a model folder from takes of one text in several styles.
 
@@ -279,6 +353,9 @@ def train(
     options : TrainOptions
     progress : callable, optional
         Receives one-line progress messages.
+    truth : sequence of TakeTruth, optional
+        One per take: the oracle's ground-truth points (no landmarker, no refining) and
+        alignment (content time instead of DTW). Never a product path: benchmarks only.
 
     Returns
     -------
@@ -295,12 +372,18 @@ def train(
     if ref_style not in styles:
         raise UsageError(f"--reference {ref_style!r} is not one of the takes' styles")
 
+    if truth is not None and len(truth) != len(takes):
+        raise UsageError("truth needs one entry per take")
     t0 = time.perf_counter()
     landmarker = FaceLandmarker(tracking=True, max_faces=1)
     data = []
-    for take in takes:
+    for k, take in enumerate(takes):
         say(f"landmarks: {take.style} ({take.path.name})")
-        d = landmark_take(take, landmarker=landmarker)
+        if truth is None:
+            d = landmark_take(take, landmarker=landmarker)
+        else:
+            pts = np.asarray(truth[k].points, np.float32)
+            d = TakeData(take=take, points=pts, fps=_fps(take.path), n_frames=len(pts))
         audio_features(d)
         data.append(d)
     timings["landmarks_s"] = time.perf_counter() - t0
@@ -314,17 +397,17 @@ def train(
             for f in _frames(d.take.path):
                 yield f.image
 
-    fit = fit_appearance_codes(shapes, images(), shape_modes=opts.shape_modes,
-                               texture_modes=opts.texture_modes)
+    ks_fit = opts.shape_modes or opts.max_shape_modes
+    kg_fit = opts.texture_modes or opts.max_texture_modes
+    fit = fit_appearance_codes(shapes, images(), shape_modes=ks_fit, texture_modes=kg_fit)
     app = fit.model
     refined = [d.points for d in data]
-    for r in range(opts.refine):
+    for r in range(opts.refine if truth is None else 0):
         say(f"refining the training points ({r + 1}/{opts.refine})")
         # Each round starts from the last one's points: the registration improves by rounds.
         refined = refine_points(app, data, refined, texture_modes=opts.refine_texture_modes)
         fit = fit_appearance_codes(np.concatenate(refined), images(),
-                                   shape_modes=opts.shape_modes,
-                                   texture_modes=opts.texture_modes)
+                                   shape_modes=ks_fit, texture_modes=kg_fit)
         app = fit.model
     start = 0
     for d in data:
@@ -337,20 +420,62 @@ def train(
     ref = data[styles.index(ref_style)]
     cols = []
     paths = {}
-    for d in data:
-        c, pairs = aligned_columns(ref, d, band=opts.dtw_band)
+    for k, d in enumerate(data):
+        if truth is None:
+            c, pairs = aligned_columns(ref, d, band=opts.dtw_band)
+        else:
+            pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
+                                           truth[k].content_time)
+            c = align.columns_for_reference(pairs, d.codes, ref.n_frames)
         cols.append(c)
         paths[d.take.style] = pairs
     columns = np.stack(cols)  # (S, C, K)
     timings["alignment_s"] = time.perf_counter() - t0
 
+    # The head's posture per frame (learn.posture), aligned like the codes.
+    frame = posture_frame(app)
+    postures = []
+    start = 0
+    for d, (style, pairs) in zip(data, paths.items(), strict=True):
+        post = take_postures(fit.poses[start : start + d.n_frames], frame)
+        start += d.n_frames
+        postures.append(align.columns_for_reference(pairs, post, ref.n_frames))
+        del style
+    post_cols = np.stack(postures)  # (S, C, 4)
+
+    t0 = time.perf_counter()
+    say("choosing the model's capacity")
+    choice = _capacity(app, columns, opts, post_cols)
+    cap = choice.best if choice is not None else capacity.Capacity(
+        int(ks_fit), int(kg_fit), int(opts.content_dim or 10), float(opts.ridge or 0.15))
+    if (cap.shape_modes, cap.texture_modes) != (app.Ks, app.Kg):
+        full = app
+        app = truncate_appearance(full, shape_modes=cap.shape_modes,
+                                  texture_modes=cap.texture_modes)
+        columns = recode(full, app, columns)
+        for d in data:
+            d.codes = recode(full, app, d.codes)
+    gains = ((choice.shape_gain, choice.texture_gain)
+             if choice is not None and opts.learn_gains else (1.0, 1.0))
+    posture = None
+    if cap.posture_weight > 0:
+        wp = cap.posture_weight / float(np.sqrt(np.nansum(np.nanvar(post_cols, axis=(0, 1)))))
+        columns = np.concatenate([columns, wp * post_cols], axis=2)
+        start = 0
+        for d in data:
+            d.codes = np.concatenate([d.codes, wp * take_postures(
+                fit.poses[start : start + d.n_frames], frame)], axis=1)
+            start += d.n_frames
+        posture = {"weight": wp, "point": frame.point, "iod": frame.iod}
+    timings["capacity_s"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     say("bilinear models")
     y3, starts = bundles(columns, opts.bundle)
-    j = opts.content_dim
+    j = cap.content_dim
     if y3.shape[1] < j:
         raise UsageError(f"only {y3.shape[1]} bundles for --content-dim {j}: record longer takes")
-    asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=opts.ridge)
+    asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=cap.ridge)
     sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
     auto = fit_auto_style(y3, dim=min(j, y3.shape[1] - 1))
     mean_y = np.stack([np.nanmean(d.codes, axis=0) for d in data]).astype(np.float32)
@@ -373,7 +498,9 @@ def train(
                                                np.linalg.norm(bilinear.stack(y3))), 6),
         "tracker_residual_median": round(float(np.median(own)), 4),
         "refine_rounds": int(opts.refine),
-        "ridge": float(opts.ridge),
+        "ridge": float(cap.ridge),
+        "capacity": _capacity_stats(choice),
+        "posture": posture is not None,
     }
     t0 = time.perf_counter()
     say(f"writing {out_dir}")
@@ -389,6 +516,9 @@ def train(
         report_html=html, report_assets=assets, style_mean_y=mean_y,
         residual_measure="tracker_fit",
         basis_dtype=opts.basis_dtype,  # type: ignore[arg-type]
+        restyle={"shape_gain": round(float(gains[0]), 4),
+                 "texture_gain": round(float(gains[1]), 4)},
+        posture=posture,
     )
     timings["write_s"] = time.perf_counter() - t0
     return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths}

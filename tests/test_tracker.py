@@ -360,3 +360,17 @@ def test_measure_matches_a_fit_at_the_same_points(face: SyntheticFace, model: Tr
     np.testing.assert_allclose(again.y, fit.y, atol=1e-5)
     assert tracker.last is fit  # measuring does not disturb the track
     np.testing.assert_allclose(tracker.track(frame).points, fit.points, atol=0.1)
+
+
+def test_a_fit_that_changes_the_face_size_too_much_is_reported_unfit(
+    face: SyntheticFace, model: TrackerModel
+) -> None:
+    # A fit that shrinks the mesh by more than a face can within a frame is unfit, whatever
+    # its residual: on a dim, textured face a mesh collapsed onto a flat patch fits the template
+    # better than the face does (measured on the `canon` actor: scale 3.0 → 0.05, residual 8
+    # against 10–16 on the face), so the residual alone cannot catch it.
+    frame, pts, _, _ = _scene(face, 3, 1.0)
+    near = EigenTracker(model).start(frame, _perturb(pts, 0.0, 0.0, 0.0, 1.1))
+    assert np.isfinite(near.residual) and _error(near, pts) < 1.0
+    far = EigenTracker(model).start(frame, _perturb(pts, 0.0, 0.0, 0.0, 1.4))
+    assert far.residual == float("inf") and not far.converged

@@ -1,34 +1,42 @@
-"""Compute the synthetic actor's rig: espace_live/synth/data/astronaut_rig.npz.
+"""Compute a synthetic actor's rig: espace_live/synth/data/<actor>_rig.npz.
 
-Runs our landmarker once on the undeformed ``skimage.data.astronaut()`` and stores its 468
+Runs our landmarker once on the actor's undeformed photograph (``synth.actors``) and stores its 468
 points, a ring of anchor points around the head and along the canvas border (so the whole photo
 warps smoothly), and a fixed triangulation over all of them in which no triangle spans the
 inner-lip gap (the mouth stays a hole the renderer fills with its own interior).
 
-Usage: ``python tools/make_rig.py`` (from the repository root).
+Usage: ``python tools/make_rig.py [ACTOR …]`` (from the repository root; default every actor
+whose rig is missing).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import sys
 
 import numpy as np
 from scipy.spatial import Delaunay
-from skimage import data
 
 from espace_live.face import mesh
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import point_in_polygon
+from espace_live.synth.actors import ACTORS, actor_photo, get_actor
 
-OUT = Path(__file__).resolve().parents[1] / "espace_live" / "synth" / "data" / "astronaut_rig.npz"
 PAD = 256  # canvas padding around the photo, pixels on every side
 
 
 def main() -> None:
-    image = data.astronaut()
+    names = sys.argv[1:] or [a for a in ACTORS if not get_actor(a).rig_path.exists()]
+    for name in names:
+        make_rig(name)
+
+
+def make_rig(name: str) -> None:
+    actor = get_actor(name)
+    out = actor.rig_path
+    image = np.ascontiguousarray(actor_photo(name))
     faces = FaceLandmarker(min_face=0).detect(image)
     if len(faces) != 1:
-        raise SystemExit(f"expected one face in astronaut(), found {len(faces)}")
+        raise SystemExit(f"expected one face in the {name} photo, found {len(faces)}")
     lm = faces[0].landmarks.astype(np.float64)
     h, w = image.shape[:2]
     oval = lm[mesh.REGIONS["face_oval"]]
@@ -68,9 +76,9 @@ def main() -> None:
     a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
     cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     tri = tri[np.abs(cross) > 1e-6]
-    OUT.parent.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
-        OUT,
+        out,
         landmarks=lm.astype(np.float32),
         anchors=anchors.astype(np.float32),
         anchor_kind=kinds.astype(np.int8),
@@ -78,7 +86,7 @@ def main() -> None:
         image_size=np.array([w, h], np.int64),
         pad=np.array(PAD, np.int64),
     )
-    print(f"wrote {OUT}: {len(lm)} landmarks, {len(anchors)} anchors, {len(tri)} triangles")
+    print(f"wrote {out}: {len(lm)} landmarks, {len(anchors)} anchors, {len(tri)} triangles")
 
 
 if __name__ == "__main__":

@@ -136,3 +136,65 @@ def mouth_sync(output_lm: np.ndarray, truth_gt: np.ndarray, sidecar: Any) -> dic
             kept.append(bool(out_open[idx].min() < CLOSED_IOD))
     return {"corr": corr, "pbm": float(np.mean(kept)) if kept else float("nan"),
             "pbm_count": len(kept)}
+
+
+#: The expression features whose shift the restyle must reproduce (468-indices): the brows,
+#: the eyelids (upper and lower, without the corners) and the mouth corners.
+FEATURE_POINTS: dict[str, tuple[int, ...]] = {
+    "brows": mesh.REGIONS_468["right_brow"] + mesh.REGIONS_468["left_brow"],
+    "lids": (246, 161, 160, 159, 158, 157, 173, 7, 163, 144, 145, 153, 154, 155,
+             466, 388, 387, 386, 385, 384, 398, 249, 390, 373, 374, 380, 381, 382),
+    "mouth corners": (61, 291, 78, 308),
+}
+
+
+def _face_frame(landmarks: np.ndarray) -> np.ndarray:
+    """(T, 468, 2) points in each frame's own face frame: origin at the outer eye corners'
+    midpoint, x along the eye line, IOD units (so a head's motion in the image is out)."""
+    lm = np.asarray(landmarks, np.float64)
+    a, b = lm[:, 33], lm[:, 263]
+    ex = b - a
+    iod = np.linalg.norm(ex, axis=-1, keepdims=True)
+    ex = ex / iod
+    ey = np.stack([-ex[:, 1], ex[:, 0]], axis=-1)
+    d = lm - 0.5 * (a + b)[:, None]
+    return np.stack([(d * ex[:, None]).sum(-1), (d * ey[:, None]).sum(-1)], axis=-1) / iod[
+        :, None]
+
+
+def feature_shift(input_lm: np.ndarray, truth_lm: np.ndarray,
+                  output_lm: np.ndarray) -> dict[str, dict[str, float]]:
+    """How far the output's expression features move the way the truth's do.
+
+    Each clip's landmarks (the landmarker on its pixels) are taken into each frame's face frame
+    (:func:`_face_frame`); per feature (:data:`FEATURE_POINTS`) the mean displacement over
+    frames of the truth from the input, ``d_t``, and of the output from the input, ``d_o``,
+    give the share of the way, ``d_o·d_t / |d_t|²`` (1 = as far as the truth, 0 = no change,
+    negative = the wrong way).
+
+    Parameters
+    ----------
+    input_lm, truth_lm, output_lm : (T, 468, 2) ndarray
+        NaN rows where no face was found (those frames are left out of all three).
+
+    Returns
+    -------
+    dict
+        Feature → ``{"truth": |d_t| in IOD (RMS over points), "output": |d_o|, "share": …}``.
+    """
+    sets = [np.asarray(x, np.float64) for x in (input_lm, truth_lm, output_lm)]
+    ok = np.logical_and.reduce([~np.isnan(x[:, 0, 0]) for x in sets])
+    out: dict[str, dict[str, float]] = {}
+    if not ok.any():
+        return {k: {"truth": float("nan"), "output": float("nan"), "share": float("nan")}
+                for k in FEATURE_POINTS}
+    fin, ftr, fout = (_face_frame(x[ok]) for x in sets)
+    for name, idx in FEATURE_POINTS.items():
+        i = list(idx)
+        d_t = (ftr[:, i] - fin[:, i]).mean(axis=0)
+        d_o = (fout[:, i] - fin[:, i]).mean(axis=0)
+        den = float((d_t ** 2).sum())
+        out[name] = {"truth": float(np.sqrt((d_t ** 2).sum(-1).mean())),
+                     "output": float(np.sqrt((d_o ** 2).sum(-1).mean())),
+                     "share": float((d_o * d_t).sum() / den) if den > 0 else float("nan")}
+    return out

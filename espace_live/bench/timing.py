@@ -12,7 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from espace_live import pipeline
+from espace_live.face import mesh
 from espace_live.media.sink import open_sink
 from espace_live.media.source import open_source
 
@@ -69,22 +72,37 @@ class TrainedTakes:
 _KEEP: list[tempfile.TemporaryDirectory[str]] = []
 
 
-@functools.lru_cache(maxsize=4)
-def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100) -> TrainedTakes:
+@functools.lru_cache(maxsize=16)
+def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100,
+               actor: str | None = None, oracle: bool = False) -> TrainedTakes:
     """Render one take of ``passage`` per style (seeds ``seed + i``) and train a model on them.
 
     Cached per process, so the ``train`` and ``restyle`` benchmarks of one run share one
     training (and its time is measured once). The folder lives until the process exits.
+    ``actor`` picks the synthetic actor; ``oracle`` trains the same takes on their ground truth
+    (points and alignment: DESIGN §3.5's oracle), reusing the product model's renders.
     """
     from espace_live.synth.clip import render_clip
-    from espace_live.train import Take, train
+    from espace_live.train import Take, TakeTruth, train
 
+    if oracle:
+        base = trained_on(passage, styles, seed=seed, actor=actor)
+        takes = [Take(s, p) for s, p in zip(styles, base.takes, strict=True)]
+        truth = []
+        for t in takes:
+            with np.load(t.path.with_suffix(".npz")) as z:
+                truth.append(TakeTruth(mesh.subset(z["landmarks"]).astype(np.float32),
+                                       z["content_time"].astype(np.float64)))
+        folder = base.folder.with_name("oracle")
+        t0 = time.perf_counter()
+        result = train(takes, folder, truth=truth)
+        return TrainedTakes(folder, base.takes, styles, time.perf_counter() - t0, result)
     tmp = scratch_dir()
     _KEEP.append(tmp)
     takes = []
     for i, style in enumerate(styles):
         path = Path(tmp.name) / f"{passage}_{style}.mp4"
-        render_clip(path, style=style, passage=passage, seed=seed + i)
+        render_clip(path, style=style, passage=passage, seed=seed + i, actor=actor)
         takes.append(Take(style, path))
     t0 = time.perf_counter()
     result = train(takes, Path(tmp.name) / "model")

@@ -28,6 +28,7 @@ def parse_size(text: str) -> tuple[int, int]:
 def main(args: argparse.Namespace) -> int:
     size = parse_size(args.size)
     try:
+        from espace_live.synth.actors import get_actor
         from espace_live.synth.clip import render_clip
         from espace_live.synth.scenarios import SCENARIOS
         from espace_live.synth.styles import face_style
@@ -37,6 +38,7 @@ def main(args: argparse.Namespace) -> int:
         ) from None
     if args.scenario not in SCENARIOS:
         raise UsageError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
+    get_actor(args.actor)
     face_style(args.style)
     for s in args.as_styles:
         face_style(s)
@@ -52,6 +54,7 @@ def main(args: argparse.Namespace) -> int:
         fps=args.fps,
         scenario=args.scenario,
         as_styles=tuple(args.as_styles),
+        actor=args.actor,
     )
     for path in written:
         print(f"espace-live: wrote {path} and {path.with_suffix('.npz')}", file=sys.stderr)

@@ -28,7 +28,7 @@ module knows nothing of learning. Points are (n, 2) float32 x, y image pixels in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -445,6 +445,16 @@ def build_tracker_model(
 JUDGE_ITERATIONS: tuple[int, int, int] = (0, 0, 2)
 
 
+#: The most a fit may change the mesh's size from where it started (ratio of RMS spreads):
+#: beyond it the fit has collapsed or exploded and is reported unfit (residual inf).
+MAX_SCALE_CHANGE = 1.25
+
+
+def _spread(points: np.ndarray) -> float:
+    c = points - points.mean(axis=0)
+    return float(np.sqrt((c * c).sum() / len(points)))
+
+
 @dataclass(frozen=True)
 class Fit:
     """One frame's fit.
@@ -665,6 +675,7 @@ class EigenTracker:
         it = 0
         converged = False
         history = []
+        spread0 = _spread(self._pts)
         last = len(m.levels) - 1
         for li, (level, n_it) in enumerate(zip(m.levels, iterations, strict=True)):
             err = self._err[li]
@@ -712,6 +723,12 @@ class EigenTracker:
                     converged = li == last
                     break
         fit = self._finish(img, it, converged, tuple(history))
+        change = _spread(self._pts) / max(spread0, 1e-9)
+        if not 1 / MAX_SCALE_CHANGE <= change <= MAX_SCALE_CHANGE:
+            # A face does not grow or shrink this much within one fit: the fit collapsed (a
+            # mesh shrunk onto a flat patch can fit a dim, textured face's template better than
+            # the face itself). Unfit, so every caller falls back as for a lost face.
+            fit = replace(fit, residual=float("inf"), converged=False)
         self._last = fit
         return fit
 

@@ -597,6 +597,41 @@ def frame_map(
     return np.unique(np.concatenate(pairs), axis=0)
 
 
+def content_time_map(ct_ref: np.ndarray, ct_take: np.ndarray) -> np.ndarray:
+    """The ground-truth alignment (DESIGN §3.5, "oracle"): frames matched by content time.
+
+    Each take frame goes to the reference frame whose content time is nearest, and each
+    reference frame nobody reached takes the take frame nearest to it.
+
+    Parameters
+    ----------
+    ct_ref, ct_take : (T_r,) and (T_s,) ndarray
+        Position in the spoken text (seconds of the reference tempo) of every frame,
+        non-decreasing (the synthetic sidecars' ``content_time``).
+
+    Returns
+    -------
+    (P, 2) int64 ndarray
+        Unique (reference frame, take frame) pairs, as :func:`frame_map` returns them.
+    """
+    ref = np.asarray(ct_ref, np.float64)
+    take = np.asarray(ct_take, np.float64)
+    if ref.ndim != 1 or take.ndim != 1 or not len(ref) or not len(take):
+        raise UsageError("content_time_map needs two non-empty (T,) arrays")
+
+    def nearest(sorted_x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(sorted_x, q), 1, len(sorted_x) - 1)
+        left = np.abs(q - sorted_x[i - 1]) <= np.abs(sorted_x[i] - q)
+        return np.where(left, i - 1, i) if len(sorted_x) > 1 else np.zeros(len(q), np.int64)
+
+    to_ref = nearest(ref, take)
+    pairs = [np.stack([to_ref, np.arange(len(take))], axis=1)]
+    missing = np.setdiff1d(np.arange(len(ref)), to_ref)
+    if missing.size:
+        pairs.append(np.stack([missing, nearest(take, ref[missing])], axis=1))
+    return np.unique(np.concatenate(pairs).astype(np.int64), axis=0)
+
+
 def linear_stretch_map(n_take: int, n_ref: int) -> np.ndarray:
     """The linear-stretch baseline: a take mapped to the reference by one uniform time scale.
 

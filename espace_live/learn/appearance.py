@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import NamedTuple
 
@@ -746,3 +746,44 @@ def texture_residual(model: AppearanceModel, texture: np.ndarray) -> np.ndarray 
         sq -= np.einsum("fk,fk->f", b, b)
     rms = np.sqrt(np.maximum(sq, 0.0) / (3 * model.n_pixels))
     return rms if batch else float(rms[0])
+
+
+def truncate_appearance(model: AppearanceModel, *, shape_modes: int,
+                        texture_modes: int) -> AppearanceModel:
+    """The model with its first ``shape_modes`` and ``texture_modes`` (per channel) modes.
+
+    PCA modes are nested, so this is the model a fit with fewer modes would give on the same
+    frames; the block weights are recomputed from the kept variances.
+    """
+    ks, kg = int(shape_modes), int(texture_modes)
+    if not (1 <= ks <= model.Ks and 1 <= kg <= model.Kg):
+        raise UsageError(f"cannot keep {ks} of {model.Ks} shape and {kg} of {model.Kg} "
+                         "texture modes")
+    sv = model.shape_var[:ks]
+    tv = model.tex_var[:, :kg]
+    keep_s = float(sv.sum() / max(float(model.shape_var.sum()), 1e-30))
+    keep_t = tv.sum(axis=1) / np.maximum(model.tex_var.sum(axis=1), 1e-30)
+    return replace(
+        model,
+        Ps=np.ascontiguousarray(model.Ps[:, :ks]),
+        shape_var=np.ascontiguousarray(sv),
+        Pg=np.ascontiguousarray(model.Pg[:, :, :kg]),
+        tex_var=np.ascontiguousarray(tv),
+        ws=1.0 / math.sqrt(float(sv.sum())),
+        wg=1.0 / math.sqrt(float(tv.sum())),
+        shape_explained=float(model.shape_explained * keep_s),
+        texture_explained=tuple(float(e * k) for e, k in zip(model.texture_explained, keep_t,
+                                                              strict=True)),  # type: ignore[arg-type]
+    )
+
+
+def recode(full: AppearanceModel, kept: AppearanceModel, y: np.ndarray) -> np.ndarray:
+    """Codes of ``full`` (..., K_full) as codes of its truncation ``kept`` (..., K_kept)."""
+    y = np.asarray(y)
+    lead = y.shape[:-1]
+    bs = y[..., : full.Ks] / full.ws
+    bg = (y[..., full.Ks :] / full.wg).reshape(*lead, 3, full.Kg)
+    out = np.concatenate(
+        [kept.ws * bs[..., : kept.Ks],
+         (kept.wg * bg[..., : kept.Kg]).reshape(*lead, 3 * kept.Kg)], axis=-1)
+    return out.astype(y.dtype, copy=False)

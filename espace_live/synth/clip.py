@@ -22,12 +22,20 @@ import numpy as np
 
 from espace_live.errors import OutputError, UsageError
 
+from .actors import DEFAULT_ACTOR, get_actor
 from .passages import DEFAULT_PASSAGE, get_passage
 from .render import Renderer
 from .rig import load_rig
 from .scenarios import Plan, plan_scenario, visible_fraction
 from .speech import Speech, content_time_at, speak_styled
-from .styles import STYLE_RIG_NAMES, blink_track, face_style, speech_context, style_tracks
+from .styles import (
+    STYLE_RIG_NAMES,
+    blink_track,
+    face_style,
+    posture_track,
+    speech_context,
+    style_tracks,
+)
 from .visemes import rig_tracks
 
 __all__ = ["Take", "frames_for", "make_take", "render_clip", "sidecar_path"]
@@ -55,6 +63,7 @@ class Take:
     blinks: np.ndarray
     plan: Plan
     noise_sigma: float
+    actor: str = DEFAULT_ACTOR
 
 
 def make_take(
@@ -67,9 +76,11 @@ def make_take(
     fps: float = 30.0,
     scenario: str = "talk",
     noise_sigma: float = 2.0,
+    actor: str | None = None,
 ) -> Take:
     """Speak the text in ``style`` and plan the clip (no frames rendered yet)."""
     face_style(style)
+    act = get_actor(actor)
     if fps <= 0:
         raise UsageError(f"fps must be positive, got {fps}")
     w, h = int(size[0]), int(size[1])
@@ -86,8 +97,9 @@ def make_take(
     times = np.arange(n, dtype=np.float64) / fps
     srig, names = rig_tracks(speech, fps=fps, n_frames=n, t0=0.0)
     between, emphasis = speech_context(speech, times, fps)
-    rig = load_rig()
-    plan = plan_scenario(scenario, rig, n, fps=fps, size=(w, h), seed=seed)
+    rig = load_rig(act.name)
+    plan = plan_scenario(scenario, rig, n, fps=fps, size=(w, h), seed=seed,
+                         face_height=act.face_height, centre=act.centre)
     return Take(
         speech=speech,
         fps=float(fps),
@@ -104,12 +116,14 @@ def make_take(
         blinks=blink_track(times, seed=seed),
         plan=plan,
         noise_sigma=float(noise_sigma),
+        actor=act.name,
     )
 
 
 def take_style_tracks(take: Take, style: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The style tracks of a take rendered in ``style`` (:func:`styles.style_tracks` of its
-    speech, pauses, emphasis, blinks and word timing)."""
+    speech, pauses, emphasis, blinks and word timing, as the take's actor plays it)."""
+    act = get_actor(take.actor)
     return style_tracks(
         style,
         take.speech_rig,
@@ -119,7 +133,15 @@ def take_style_tracks(take: Take, style: str) -> tuple[np.ndarray, np.ndarray, n
         blinks=take.blinks,
         t=take.times,
         words=take.speech.words,
+        gain=act.gain(style),
+        photo_smile=act.photo_smile,
     )
+
+
+def take_posture(take: Take, style: str) -> np.ndarray:
+    """(T, 4) float32 head posture of a take rendered in ``style`` (:func:`posture_track`)."""
+    return posture_track(style, between=take.between, emphasis=take.emphasis, t=take.times,
+                         words=take.speech.words, amount=get_actor(take.actor).posture)
 
 
 def frames_for(take: Take, style: str) -> Iterator[tuple[np.ndarray, np.ndarray, bool, np.ndarray]]:
@@ -134,8 +156,9 @@ def frames_for(take: Take, style: str) -> Iterator[tuple[np.ndarray, np.ndarray,
     visible : bool
     style_rig : (len(STYLE_RIG_NAMES),) float32 ndarray
     """
-    rig = load_rig()
+    rig = load_rig(take.actor)
     controls, textures, srig = take_style_tracks(take, style)
+    posture = take_posture(take, style)
     ren = Renderer(rig, size=take.size, noise_sigma=take.noise_sigma, seed=take.seed)
     plan = take.plan
     for i in range(take.n_frames):
@@ -143,10 +166,12 @@ def frames_for(take: Take, style: str) -> Iterator[tuple[np.ndarray, np.ndarray,
         occluded: list[np.ndarray] = []
         overlay = None
         if plan.overlay is not None:
-            overlay = _overlay_for(plan.overlay, ren.landmarks(controls[i], cam), i, occluded)
+            overlay = _overlay_for(plan.overlay, ren.landmarks(controls[i], cam, posture[i]), i,
+                                   occluded)
 
         frame, lm = ren.render(
-            controls[i], textures[i], cam, gain=float(plan.gain[i]), index=i, overlay=overlay
+            controls[i], textures[i], cam, gain=float(plan.gain[i]), index=i, overlay=overlay,
+            posture=posture[i],
         )
         occ = occluded[0] if occluded else None
         vis = plan.actor_shown and visible_fraction(lm, take.size, occ) >= 0.9
@@ -278,6 +303,8 @@ def _write_sidecar(
         speech_style=np.array(sp.style),
         scenario=np.array(take.scenario),
         seed=np.int64(take.seed),
+        actor=np.array(take.actor),
+        posture=take_posture(take, style),
     )
 
 
@@ -295,6 +322,7 @@ def render_clip(
     noise_sigma: float = 2.0,
     crf: int = 18,
     preset: str = "veryfast",
+    actor: str | None = None,
 ) -> list[Path]:
     """Write a synthetic clip and its sidecar, and one more pair per ``as_styles`` entry.
 
@@ -321,6 +349,8 @@ def render_clip(
         libx264 constant rate factor.
     preset : str
         libx264 preset.
+    actor : str, optional
+        A name of :data:`~espace_live.synth.actors.ACTORS` (default the astronaut).
 
     Returns
     -------
@@ -341,6 +371,7 @@ def render_clip(
         fps=fps,
         scenario=scenario,
         noise_sigma=noise_sigma,
+        actor=actor,
     )
     written = []
     for s, path in [(style, out)] + [(s, _as_path(out, s)) for s in dict.fromkeys(as_styles)]:

@@ -23,7 +23,8 @@ from numba import njit
 from espace_live.face import mesh
 from espace_live.face.warp import warp_piecewise_affine
 
-from .rig import CONTROLS, JAW_DROP, Rig, deform, photo
+from .actors import get_actor
+from .rig import CONTROLS, JAW_DROP, Rig, deform, photo, pose_head
 
 __all__ = ["TEXTURES", "Renderer", "texture_layers"]
 
@@ -69,9 +70,10 @@ def _clean_mouth(img: np.ndarray, rig: Rig) -> np.ndarray:
 
 
 def _padded_photo(pad: int, rig: Rig) -> np.ndarray:
-    img = _clean_mouth(photo(), rig)
-    big = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT_101)
-    # The border is a blurred mirror, so no second face appears in it.
+    img = _clean_mouth(photo(rig.actor), rig)
+    # The border is the photo's edge smeared outwards and blurred, so no second face appears
+    # in it (a mirror would show one where a small framing reaches the border).
+    big = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
     blur = cv2.GaussianBlur(big, (0, 0), 18)
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0 : h + 2 * pad, 0 : w + 2 * pad]
@@ -227,6 +229,8 @@ class Renderer:
         x0, y0 = np.floor(ring[:, 0].min()), np.floor(ring[:, 1].min())
         moving = np.abs(rig.bases).reshape(len(CONTROLS), -1, 2).max(axis=(0, 2)) > 1e-3
         moving[:468] = True
+        if get_actor(rig.actor).posture and rig.posture_weight is not None:
+            moving |= rig.posture_weight > 0  # the head moves as a whole
         mv = ring[moving]
         x0, y0 = int(np.floor(mv[:, 0].min())) - 4, int(np.floor(mv[:, 1].min())) - 4
         x1, y1 = int(np.ceil(mv[:, 0].max())) + 5, int(np.ceil(mv[:, 1].max())) + 5
@@ -248,16 +252,21 @@ class Renderer:
         self._noise = np.round(noise * (256.0 * noise_sigma)).astype(np.int32)
         self._seed = int(seed)
         self._frame = np.empty((h, w, 3), np.uint8)
+        self._grey = get_actor(rig.actor).grey
 
     # -- pieces ------------------------------------------------------------------------------
     def shape(self, controls: np.ndarray) -> np.ndarray:
         """Deformed points (N, 2) in photo pixels for a control vector."""
         return deform(self.rig, controls)
 
-    def landmarks(self, controls: np.ndarray, camera: np.ndarray) -> np.ndarray:
+    def landmarks(self, controls: np.ndarray, camera: np.ndarray,
+                  posture: np.ndarray | None = None) -> np.ndarray:
         """(468, 2) float32 output pixels of the deformed landmarks under ``camera``."""
         cam = np.asarray(camera, np.float64)
-        pts = deform(self.rig, controls)[:468].astype(np.float64)
+        shape = deform(self.rig, controls)
+        if posture is not None:
+            pose_head(self.rig, shape, posture)
+        pts = shape[:468].astype(np.float64)
         return (pts @ cam[:, :2].T + cam[:, 2]).astype(np.float32)
 
     def _texture(self, weights: np.ndarray) -> None:
@@ -358,6 +367,7 @@ class Renderer:
         index: int,
         jaw_drop: float | None = None,
         overlay: Callable[[np.ndarray], None] | None = None,
+        posture: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render one frame.
 
@@ -377,6 +387,8 @@ class Renderer:
             Lower-teeth drop in IOD (default from the controls).
         overlay : callable, optional
             ``overlay(frame)`` edits the frame in place before gain and noise (scenarios).
+        posture : (4,) ndarray, optional
+            The head's posture change (:func:`~espace_live.synth.rig.pose_head`).
 
         Returns
         -------
@@ -388,6 +400,8 @@ class Renderer:
         rig = self.rig
         pad = rig.pad
         shape = deform(rig, controls)
+        if posture is not None:
+            pose_head(rig, shape, posture)
         np.add(shape, np.float32(pad), out=self._dst)
         self._texture(textures)
         x0, y0, x1, y1 = self._box
@@ -421,5 +435,8 @@ class Renderer:
             (k >> 8) % _NOISE_MARGIN,
             (k >> 16) % _NOISE_MARGIN,
         )
+        if self._grey:  # a grey camera: the lip tint and mouth interior are drawn in colour
+            grey = cv2.cvtColor(self._frame, cv2.COLOR_RGB2GRAY)
+            cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB, dst=self._frame)
         lm = shape[:468].astype(np.float64) @ cam[:, :2].T + cam[:, 2]
         return self._frame, lm.astype(np.float32)

@@ -17,16 +17,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
-from skimage import data as skdata
 
 from espace_live.face import mesh
 
-__all__ = ["CONTROLS", "JAW_DROP", "Rig", "deform", "load_rig", "photo"]
+from .actors import actor_photo, get_actor
 
-_DATA = Path(__file__).with_name("data") / "astronaut_rig.npz"
+__all__ = ["CONTROLS", "JAW_DROP", "POSTURE_WEIGHT", "Rig", "deform", "load_rig", "photo"]
+
+#: How much of the head's posture each kind of rig point follows: landmarks and the ring round
+#: the head (hair, ears) fully, the outer ring partly, the canvas border not at all, so a
+#: posture change fades out into the background (DESIGN §1, "Head posture belongs to the style").
+POSTURE_WEIGHT = {0: 1.0, 1: 1.0, 2: 0.35, 3: 0.0}
 
 #: Shape controls, the columns of a control vector (see :func:`deform`).
 CONTROLS: tuple[str, ...] = (
@@ -89,6 +92,10 @@ class Rig:
         Columns: the face frame's x and y axes in photo pixels per IOD.
     iod : float
         Inter-ocular distance of the photo, pixels.
+    actor : str
+        The actor's name (:mod:`.actors`).
+    posture_weight : (N,) float32 ndarray
+        How much of a head posture change each point follows (:data:`POSTURE_WEIGHT`).
     """
 
     photo_rest: np.ndarray
@@ -100,6 +107,8 @@ class Rig:
     origin: np.ndarray
     axes: np.ndarray
     iod: float
+    actor: str = "astronaut"
+    posture_weight: np.ndarray | None = None
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """Photo pixels (..., 2) → face frame (IOD units, y down)."""
@@ -133,12 +142,9 @@ def deform(rig: Rig, controls: np.ndarray, *, out: np.ndarray | None = None) -> 
     return out
 
 
-@lru_cache(maxsize=1)
-def photo() -> np.ndarray:
-    """(512, 512, 3) uint8 RGB: ``skimage.data.astronaut()``."""
-    img = np.ascontiguousarray(skdata.astronaut()[:, :, :3])
-    img.setflags(write=False)
-    return img
+def photo(actor: str | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB, read-only: the actor's photograph (default the astronaut)."""
+    return actor_photo(get_actor(actor).name)
 
 
 # -- building the fields ---------------------------------------------------------------------
@@ -314,10 +320,45 @@ def _build(
     return rest, stack, origin, axes, iod
 
 
-@lru_cache(maxsize=1)
-def load_rig() -> Rig:
-    """The shipped rig (cached)."""
-    with np.load(_DATA, allow_pickle=False) as z:
+#: The head's pivot for posture changes: below the mouth centre, on the neck (IOD units).
+NECK_PIVOT = (0.0, 1.3)
+
+
+def pose_head(rig: Rig, shape: np.ndarray, posture: np.ndarray) -> np.ndarray:
+    """Move the head of a deformed shape by a posture change, fading into the background.
+
+    Parameters
+    ----------
+    shape : (N, 2) float32 ndarray
+        From :func:`deform`, photo pixels (modified in place and returned).
+    posture : (4,) ndarray
+        log scale, rotation (radians, clockwise on screen), and translation x, y (IOD), in the
+        face frame, about :data:`NECK_PIVOT`.
+
+    Returns
+    -------
+    (N, 2) float32 ndarray
+    """
+    ls, rot, tx, ty = (float(v) for v in posture)
+    if ls == 0.0 and rot == 0.0 and tx == 0.0 and ty == 0.0:
+        return shape
+    s = np.exp(ls)
+    c, si = s * np.cos(rot), s * np.sin(rot)
+    loc = rig.to_local(shape) - NECK_PIVOT
+    moved = np.empty_like(loc)
+    moved[:, 0] = c * loc[:, 0] - si * loc[:, 1] + tx
+    moved[:, 1] = si * loc[:, 0] + c * loc[:, 1] + ty
+    w = rig.posture_weight if rig.posture_weight is not None else np.ones(len(shape), np.float32)
+    new = rig.to_photo(moved + NECK_PIVOT)
+    shape += (w[:, None] * (new - shape)).astype(np.float32)
+    return shape
+
+
+@lru_cache(maxsize=8)
+def load_rig(actor: str | None = None) -> Rig:
+    """The rig of ``actor`` (default the astronaut; cached)."""
+    act = get_actor(actor)
+    with np.load(act.rig_path, allow_pickle=False) as z:
         lm = z["landmarks"].astype(np.float64)
         anchors = z["anchors"].astype(np.float64)
         kinds = z["anchor_kind"].astype(np.int64)
@@ -325,7 +366,9 @@ def load_rig() -> Rig:
         pad = int(z["pad"])
     rest, bases, origin, axes, iod = _build(lm, anchors, kinds)
     src = np.concatenate([lm, anchors]).astype(np.float32)
-    arrays = [rest.astype(np.float32), src, tri, bases.astype(np.float32)]
+    kind = np.concatenate([np.zeros(len(lm), np.int64), kinds])
+    weight = np.array([POSTURE_WEIGHT[int(k)] for k in kind], np.float32)
+    arrays = [rest.astype(np.float32), src, tri, bases.astype(np.float32), weight]
     for a in arrays:
         a.setflags(write=False)
     return Rig(
@@ -338,4 +381,6 @@ def load_rig() -> Rig:
         origin=origin,
         axes=axes,
         iod=float(iod),
+        actor=act.name,
+        posture_weight=arrays[4],
     )

@@ -150,9 +150,12 @@ def _occluder(n: int, fps: float) -> Overlay:
 
 
 def plan_scenario(
-    name: str, rig: Rig, n: int, *, fps: float, size: tuple[int, int], seed: int
+    name: str, rig: Rig, n: int, *, fps: float, size: tuple[int, int], seed: int,
+    face_height: float = 0.40, centre: tuple[float, float] = (0.5, 0.48),
 ) -> Plan:
-    """The :class:`Plan` of scenario ``name`` for a clip of ``n`` frames."""
+    """The :class:`Plan` of scenario ``name`` for a clip of ``n`` frames; ``face_height`` and
+    ``centre`` frame the actor (:func:`~.camera.base_placement`) where the scenario does not
+    set its own framing."""
     if name not in SCENARIOS:
         raise UsageError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     w, h = size
@@ -175,9 +178,10 @@ def plan_scenario(
             return None
 
         return Plan(cam, gain, overlay=second)
-    cam = camera_path(rig, n, fps=fps, size=size, seed=seed)
+    own = base_placement(rig, size, face_height=face_height, centre=centre)
+    cam = camera_path(rig, n, fps=fps, size=size, seed=seed, base=own)
     if name == "stranger":
-        base = base_placement(rig, size)
+        base = own
         face_w = base[0, 0] * float(rig.photo_rest[454, 0] - rig.photo_rest[234, 0])
         s = face_w / 71.0
         img = np.repeat(skdata.camera()[..., None], 3, axis=2)

@@ -41,6 +41,7 @@ __all__ = [
     "STYLE_RIG_NAMES",
     "FaceStyle",
     "face_style",
+    "posture_track",
     "style_tracks",
     "word_latents",
     "word_values",
@@ -120,6 +121,9 @@ class FaceStyle:
     smile_max: float = 2.4  # highest smile the style reaches (a frowning one: 0)
     smile_min: float = -0.3  # deepest frown (corners down) the style reaches
     textures: tuple[float, ...] = (0.0,) * len(TEXTURES)
+    #: Head posture per signal: (signal, (log scale, rotation rad, x IOD, y IOD)) with signals
+    #: "stress", "pause", "word" and "word2" (see :func:`posture_track`).
+    posture: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
 
     def gain(self, kind: str, channel: str) -> float:
         """The gain of ``channel`` in the map ``kind`` (level, word, word2, flash, emph, pause)."""
@@ -137,6 +141,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         flash=_gains(brow=0.45, pitch=0.3, eye=-0.15),
         emph=_gains(brow=0.3, pitch=-0.25),
         smile_max=0.45,
+        posture=(("stress", (0.0, 0.0, 0.0, -0.015)),),
     ),
     "happy": FaceStyle(
         level=_gains(smile=0.75, cheek=0.5, brow=0.2, lower_lid=0.3, pitch=0.1),
@@ -149,6 +154,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         jaw_range=0.95,
         articulation=(1.0, 1.5, 0.7, 0.8),
         textures=(1.0, 0.0, 0.0, 0.0, 0.5, 0.0),
+        posture=(("stress", (0.015, 0.0, 0.0, -0.06)), ("word", (0.0, 0.04, 0.01, 0.0))),
     ),
     "angry": FaceStyle(
         level=_gains(smile=-0.3, furrow=0.7, lower_lid=1.0, nostril=0.6, chin=0.3, pitch=-0.3,
@@ -164,6 +170,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         smile_max=0.0,
         smile_min=-0.45,
         textures=(0.0, 1.0, 0.0, 1.0, 0.0, 0.0),
+        posture=(("stress", (0.04, 0.0, 0.0, 0.035)), ("word2", (0.0, 0.0, 0.015, 0.0))),
     ),
     "sad": FaceStyle(
         level=_gains(smile=-0.4, inner=0.8, brow=0.1, eye=0.5, chin=0.35, pitch=-0.5),
@@ -176,6 +183,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         smile_max=0.0,
         smile_min=-0.6,
         textures=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
+        posture=(("pause", (-0.01, 0.0, 0.0, 0.07)), ("word2", (0.0, -0.035, 0.0, 0.0))),
     ),
     "surprised": FaceStyle(
         level=_gains(smile=0.1, brow=0.7, eye=-0.6, pitch=0.35),
@@ -189,6 +197,7 @@ FACE_STYLES: dict[str, FaceStyle] = {
         articulation=(1.0, 1.0, 1.25, 1.2),
         smile_max=0.5,
         textures=(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        posture=(("stress", (-0.025, 0.0, 0.0, -0.08)),),
     ),
 }
 
@@ -307,6 +316,8 @@ def style_tracks(
     blinks: np.ndarray,
     t: np.ndarray,
     words: Sequence[tuple[str, float, float]] = (),
+    gain: float = 1.0,
+    photo_smile: float = PHOTO_SMILE,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame rig controls, texture weights and sidecar style columns for a style.
 
@@ -326,6 +337,11 @@ def style_tracks(
     words : sequence of (str, float, float)
         The speech's words and spans in seconds (:attr:`Speech.words`): the per-word latents
         (:func:`word_latents`) come from them.
+    gain : float
+        How strongly the style shows (an actor's own, :attr:`Actor.style_gain`): scales its
+        expression channels, textures and its jaw and lip articulation around the speech's own.
+    photo_smile : float
+        The actor's photo's own smile on the absolute scale (:attr:`Actor.photo_smile`).
 
     Returns
     -------
@@ -351,23 +367,26 @@ def style_tracks(
         + st.gain("pause", c) * between
         for c in CHANNELS
     }
+    if gain != 1.0:
+        ch = {c: v * gain for c, v in ch.items()}
     # Anger's and sadness's frown deepens with the word's intensity, too (level·E above);
     # the jaw's range is the style's, scaled by how hard the word is acted.
-    jaw_range = st.jaw_range * st.articulation[0] * (1.0 + 0.08 * (e - 1.0) * np.sign(
-        st.jaw_range - 1.0))
+    art = tuple(1.0 + (a - 1.0) * gain for a in st.articulation)
+    base_range = 1.0 + (st.jaw_range * st.articulation[0] - 1.0) * gain
+    jaw_range = base_range * (1.0 + 0.08 * (e - 1.0) * np.sign(st.jaw_range - 1.0))
     jaw_eff = jaw * jaw_range + st.jaw_base
     # Hyper- or hypo-articulation of the lips: the style scales their speech movements.
-    width = 0.5 + (width - 0.5) * st.articulation[1]
+    width = 0.5 + (width - 0.5) * art[1]
     width = np.clip(width + ch["width"], 0.0, 1.0)
-    rnd = np.clip(rnd * st.articulation[2], 0, 1)
-    prot = np.clip(prot * st.articulation[3], 0, 1)
+    rnd = np.clip(rnd * art[2], 0, 1)
+    prot = np.clip(prot * art[3], 0, 1)
     narrowing = np.clip(1 - st.smile_round * np.clip(rnd + 0.5 * prot, 0, 1), 0, 1)
     # Bilabial closures press the lips together against the smile and the frown alike.
     relax = 1.0 - 0.35 * clo
     smile = ch["smile"] * relax * (narrowing if st.gain("level", "smile") > 0.5 else 1.0)
     # The teeth show more as the mouth opens, and not on closures, f/v or rounding.
     opening = np.clip(jaw / 0.3, 0, 1)
-    ulr = st.upper_lip_raise * opening * (1 - clo) * (1 - llt) * (1 - 0.6 * rnd)
+    ulr = st.upper_lip_raise * gain * opening * (1 - clo) * (1 - llt) * (1 - 0.6 * rnd)
     # Cheeks follow the smile's narrowing on rounded vowels as the corners do.
     cheek = ch["cheek"] * (narrowing if ch["cheek"].mean() > 0 else 1.0)
     brow = ch["brow"] + st.brow_jaw * np.clip(jaw_eff - st.jaw_base, 0, None)
@@ -398,7 +417,7 @@ def style_tracks(
     k["protrusion"] = prot
     k["press"] = press
     k["lip_teeth"] = llt
-    k["smile"] = smile - PHOTO_SMILE
+    k["smile"] = smile - photo_smile
     k["upper_lip_raise"] = ulr
     k["brow_raise"] = brow
     k["brow_furrow"] = furrow
@@ -410,9 +429,9 @@ def style_tracks(
     k["nostril_flare"] = nostril
     k["head_pitch"] = pitch
     controls = np.stack([k[c] for c in CONTROLS], 1).astype(np.float32)
-    tex = np.asarray(st.textures, np.float64)[None, :] * np.clip(e, 0.5, 1.3)[:, None]
+    tex = gain * np.asarray(st.textures, np.float64)[None, :] * np.clip(e, 0.5, 1.3)[:, None]
     # Smile folds deepen with the smile itself.
-    level = st.gain("level", "smile")
+    level = st.gain("level", "smile") * gain
     if level > 0:
         tex[:, TEXTURES.index("nasolabial")] *= np.clip(smile / level, 0, 1.5)
     style_rig = np.concatenate(
@@ -427,3 +446,34 @@ def style_tracks(
         axis=1,
     ).astype(np.float32)
     return controls, tex.astype(np.float32), style_rig
+
+
+def posture_track(
+    name: str,
+    *,
+    between: np.ndarray,
+    emphasis: np.ndarray,
+    t: np.ndarray,
+    words: Sequence[tuple[str, float, float]] = (),
+    amount: float = 1.0,
+) -> np.ndarray:
+    """(T, 4) float32 head posture of a style: log scale, rotation (rad), x and y (IOD).
+
+    The head moves with what is said (stressed syllables, pauses, each word's gestures), each
+    style its own way (:attr:`FaceStyle.posture`), scaled by the actor's ``amount``
+    (:attr:`Actor.posture`). The take's mean is taken out: a posture is the head's motion
+    about the take's own rest, not a constant offset between takes (a camera placed anew for
+    each take would hide one; DESIGN §1).
+    """
+    n = len(t)
+    out = np.zeros((n, 4), np.float64)
+    st = face_style(name)
+    if amount == 0.0 or not st.posture or n == 0:
+        return out.astype(np.float32)
+    fps = 1.0 / max(float(np.median(np.diff(t))), 1e-6) if n > 1 else 30.0
+    _, g, h = word_latents(words, t, fps=fps)
+    signals = {"stress": emphasis - emphasis.mean(), "pause": between, "word": g, "word2": h}
+    for sig, comp in st.posture:
+        out += signals[sig][:, None] * np.asarray(comp, np.float64)[None, :]
+    out -= out.mean(axis=0)
+    return (amount * out).astype(np.float32)
