@@ -109,8 +109,12 @@ class TrainOptions:
     max_texture_modes: int = 16
     #: Learn the change's gain per block (shape, texture) by cross-validation; False: 1.
     learn_gains: bool = True
-    #: Whether y carries the head's posture (DESIGN §1): None lets the validation decide.
-    posture: bool | None = None
+    #: Whether y carries the head's posture (DESIGN §1); None lets the validation decide. Off
+    #: by default: on synthetic takes each take's own camera motion dominates the postures the
+    #: validation sees, so it chose posture on every actor, and the head motion it then predicted
+    #: cost the actor whose styles keep the head still (hopper, neutral → happy: 0.56 → 0.92;
+    #: docs/method.md, "Head posture").
+    posture: bool | None = False
     basis_dtype: str = "float16"
     #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
     #: points"): fit the appearance model, fit it back to every training frame from the

@@ -102,3 +102,37 @@ def test_a_mouth_opened_wider_than_the_input_is_darkened_towards_the_cavity(
     # Without a change of shape nothing darkens.
     same, _ = s["synth"].render(grey, s["src"], s["src"], s["pose"], None)
     assert np.abs(same.astype(int) - 128).max() <= 1
+
+
+def test_a_head_motion_moves_the_head_and_fades_out_before_the_background(
+    setup: dict[str, Any]
+) -> None:
+    from espace_live.learn.posture import PostureFrame, head_similarity
+    from espace_live.synthesis import HEAD_MARGIN
+
+    s = setup
+    app = s["app"]
+    synth = Synthesizer(build_synthesis_mesh(app.ref_shape, head=True), app.sampler, SHAPE)
+    # No motion: the frame stays (within the warp's rounding), head ring or not.
+    out0, _ = synth.render(s["image"], s["src"], s["src"], s["pose"], None)
+    assert np.abs(out0.astype(int) - s["image"]).max() <= 2
+    # The head drops by 0.15 IOD: the face moves with it, the far background does not.
+    frame = PostureFrame(point=tuple(app.ref_shape.mean(axis=0)), iod=60.0)
+    head = head_similarity(np.array([0.0, 0.0, 0.0, 0.15]), s["pose"], frame)
+    dst = (s["src"] @ head[:, :2].T + head[:, 2]).astype(np.float32)
+    out, _ = synth.render(s["image"], s["src"], dst, s["pose"], None, head=head)
+    shift = float(dst[0, 1] - s["src"][0, 1])
+    assert shift > 5.0
+    # Inside the face the picture is the input moved down by the shift.
+    inner = cv2.convexHull(s["src"]).reshape(-1, 2)
+    c = inner.mean(axis=0)
+    x, y = int(c[0]), int(c[1])
+    moved = s["image"][y - 10 : y + 10, x - 10 : x + 10].astype(int)
+    got = out[y - 10 + round(shift) : y + 10 + round(shift), x - 10 : x + 10].astype(int)
+    still = out[y - 10 : y + 10, x - 10 : x + 10].astype(int)
+    assert np.abs(got - moved).mean() < 0.4 * np.abs(still - moved).mean()
+    changed = np.any(out != s["image"], axis=2)
+    dist = _distance_from_hull(s["src"])
+    size = float(np.ptp(inner, axis=0).max())
+    limit = (RING_MARGIN + HEAD_MARGIN) * size + CLIP_PX + 1.5
+    assert changed.any() and dist[changed].max() <= limit

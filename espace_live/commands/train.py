@@ -15,6 +15,7 @@ def main(args: argparse.Namespace) -> int:
         shape_modes=args.shape_modes, texture_modes=args.texture_modes,
         content_dim=args.content_dim, style_dim=args.style_dim, bundle=args.bundle,
         reference=args.reference,
+        posture={"off": False, "on": True, "auto": None}[args.posture],
     )
     t0 = time.perf_counter()
     result = train(takes, args.output, options=options,

@@ -172,17 +172,20 @@ def choose_capacity(
         sums = {cand: np.zeros((4, blocks)) for cand in cands}  # cross, pred², den, usable
         usable = {cand: True for cand in cands}
         rows_sl = slice(slot * k, (slot + 1) * k)
+        j_max = max(cand.content_dim for cand in cands)
         for test, train in folds:
-            ytr = yb[:, train]
-            u, sv, _ = np.linalg.svd(ytr.transpose(0, 2, 1).reshape(s * m * k, len(train)),
-                                     full_matrices=False)
+            ytr = yb[:, train].transpose(0, 2, 1).reshape(s * m * k, len(train))
+            # W = (UΣ)[:, :J] = Y·V[:, :J]: the top right singular vectors from the small Gram
+            # matrix (columns × columns) instead of a full SVD of the tall Y.
+            _, vecs = np.linalg.eigh(ytr.T @ ytr)
+            w_all = ytr @ vecs[:, ::-1][:, :j_max]
             f = frame[test]
             for cand in cands:
                 j = cand.content_dim
                 if len(train) <= j or not usable[cand]:
                     usable[cand] = False
                     continue
-                w = (u[:, :j] * sv[:j]).reshape(s, m * k, j)
+                w = w_all[:, :j].reshape(s, m * k, j)
                 acc = sums[cand]
                 for a in range(s):
                     content = ridge_pinv(w[a], ridge=cand.ridge) @ yb[a, test].T  # (J, N)
