@@ -52,6 +52,10 @@ SCHEMA_VERSION = 1
 SEAL_KEY = "manifest_sha256"
 MANIFEST_FILE = "manifest.json"
 ARRAYS_FILE = "arrays.npz"
+#: The person check's embedder (models/face/identity.onnx) and its embedding length: a
+#: template made by another embedder is not comparable, so such a folder reads as one without.
+IDENTITY_EMBEDDER = "sface-2021dec-int8bq"
+IDENTITY_DIM = 128
 #: Graph name → file.
 GRAPH_FILES: dict[str, str] = {
     "encode": "encode.onnx",
@@ -227,6 +231,7 @@ def write_model_folder(
     soft_mask_feather_px: float = 6.0,
     basis_dtype: export.BasisDType = "float32",
     residual_measure: str = "tracker_residual",
+    identity: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write a model folder: four graphs, ``arrays.npz`` and, last, ``manifest.json``.
 
@@ -266,6 +271,10 @@ def write_model_folder(
         What ``residual_threshold`` thresholds: ``"tracker_residual"`` (the eigen-tracker's
         ``Fit.residual``, RMS grey level after projecting out the texture modes, a bias and a
         gain) or ``"texture_rms"`` (:func:`~espace_live.learn.appearance.texture_residual`).
+    identity : mapping, optional
+        The person check's identity (``espace_live.person``): ``template`` (128,) unit
+        embedding, ``accept`` and ``keep`` cosine similarities, ``calibration`` (JSON figures).
+        Without it the folder has no template and the residual check stands alone.
 
     Returns
     -------
@@ -292,6 +301,14 @@ def write_model_folder(
         raise UsageError("the symmetric and asymmetric models must share J and the columns")
     if not (math.isfinite(residual_threshold) and residual_threshold > 0):
         raise UsageError(f"residual threshold must be positive, got {residual_threshold}")
+    if identity is not None:
+        template = np.asarray(identity["template"], np.float32)
+        accept, keep = float(identity["accept"]), float(identity["keep"])
+        if template.shape != (IDENTITY_DIM,) or not np.isfinite(template).all():
+            raise UsageError(f"identity template must be ({IDENTITY_DIM},) finite numbers")
+        if not (-1 < keep <= accept <= 1):
+            raise UsageError(f"identity thresholds need -1 < keep <= accept <= 1, got "
+                             f"{keep}, {accept}")
     if style_mean_y is None:
         mean_y = auto_style.mu.reshape(s_count, m, k).mean(axis=1)
     else:
@@ -327,6 +344,8 @@ def write_model_folder(
         "sym_B": np.asarray(symmetric.B, np.float32),
         "sym_W": np.asarray(symmetric.W, np.float32),
     }
+    if identity is not None:
+        arrays["identity_template"] = np.asarray(identity["template"], np.float32)
     graphs = {
         "encode": export.build_encode_graph(app, basis_dtype=basis_dtype),
         "decode": export.build_decode_graph(app, basis_dtype=basis_dtype),
@@ -392,6 +411,13 @@ def write_model_folder(
         "training": _jsonable(dict(stats), "stats"),
         "files": files,
     }
+    if identity is not None:
+        manifest["identity"] = {
+            "embedder": IDENTITY_EMBEDDER,
+            "accept": float(identity["accept"]),
+            "keep": float(identity["keep"]),
+            "calibration": _jsonable(dict(identity.get("calibration", {})), "calibration"),
+        }
     manifest = seal_manifest(_jsonable(manifest, "manifest"))
     _write_file(out / MANIFEST_FILE, _manifest_bytes(manifest))
     return manifest
@@ -541,11 +567,12 @@ _MANIFEST_KEYS = {
     "": {"C", "I", "J", "K", "Kg", "Ks", "S", "appearance", "auto_style", "basis_dtype",
          "bundle", "colour", "files", "format", SEAL_KEY, "mesh", "n_pixels", "n_points",
          "residual_measure", "residual_threshold", "schema_version", "styles", "training",
-         "wg", "ws"},
+         "wg", "ws", "identity"},
     "mesh": {"pose_points", "ref_shape", "ref_size", "soft_mask", "subset", "triangles"},
     "appearance": {"n_frames", "shape_explained", "texture_explained"},
     "auto_style": {"dim", "margin", "window"},
     "colour": {"order", "range"},
+    "identity": {"accept", "calibration", "embedder", "keep"},
 }
 
 
@@ -688,6 +715,25 @@ def _check_graph(
                 )
 
 
+def _check_identity(manifest: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
+    ident = manifest.get("identity")
+    has_template = "identity_template" in arrays
+    if ident is None:
+        if has_template:
+            raise _fail(f"{ARRAYS_FILE} has identity_template but {MANIFEST_FILE} no identity")
+        return
+    if not isinstance(ident, dict):
+        raise _fail(f"{MANIFEST_FILE}: identity must be an object")
+    if not has_template or arrays["identity_template"].shape != (IDENTITY_DIM,):
+        raise _fail(f"{ARRAYS_FILE}: identity_template is missing or not ({IDENTITY_DIM},)")
+    if not isinstance(ident.get("embedder"), str):
+        raise _fail(f"{MANIFEST_FILE}: identity.embedder is missing")
+    accept, keep = ident.get("accept"), ident.get("keep")
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+               for v in (accept, keep)) or not -1 < keep <= accept <= 1:  # type: ignore[operator]
+        raise _fail(f"{MANIFEST_FILE}: identity needs numbers -1 < keep <= accept <= 1")
+
+
 def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     """Load and validate a model folder.
 
@@ -758,6 +804,7 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
             raise _fail(f"{ARRAYS_FILE}: {key} is {arrays[key].shape}, expected {shape}")
     for name, (want_in, want_out) in _expected_graphs(dims).items():
         _check_graph(name, graphs[name], want_in, want_out)
+    _check_identity(manifest, arrays)
 
     appearance = _appearance_view(manifest, mesh, arrays)
     return Model(

@@ -42,6 +42,7 @@ from espace_live.learn.appearance import (
 )
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
+from espace_live.person import PersonCheck, person_check_for
 from espace_live.samples import Samples
 from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
 
@@ -219,6 +220,9 @@ class Restyler:
         self._identity = self.strength == 0 or (
             self.source is not None and np.allclose(self.source, self.target) and not absolute
         )
+        # The identity half of the person check (espace_live.person); None: residual alone.
+        self._person: PersonCheck | None = (
+            None if self._identity else person_check_for(m, self._warn))
         auto = m.manifest["auto_style"]
         self._estimator = StyleEstimator(len(self.styles), window=int(auto["window"]),
                                          margin=float(auto["margin"]))
@@ -264,6 +268,8 @@ class Restyler:
         self.stats.frames += 1
         if self._identity:
             return [frame]
+        if self._person is not None:
+            self._person.tick()
         t0 = time.perf_counter()
         if points is None:
             fit = self._track(frame.image)
@@ -310,6 +316,8 @@ class Restyler:
         """
         if not self._identity:
             self._ensure_tracking()
+            if self._person is not None:
+                self._person.prepare()
 
     # -- tracking ------------------------------------------------------------------------------
 
@@ -388,6 +396,11 @@ class Restyler:
         faces = [f for f in faces if _whole(f, image)]
         if not faces:
             return None  # only faces cut by the frame's edge: wait until one is in view
+        if self._person is not None:
+            faces = self._person.pick(image, faces)  # only this person's faces, best first
+            if not faces:
+                self._refuse()
+                return None
         fits = [(self._measure(image, f), f) for f in faces[:3]]
         best, face = min(fits, key=lambda fv: fv[0].residual)
         if not np.isfinite(best.residual):
@@ -423,6 +436,9 @@ class Restyler:
             self._cut()
             return None
         self._recent.append(fit.residual)
+        if self._person is not None and not self._person.still(image, face.landmarks):
+            self._refuse()  # someone else is in the tracked place now
+            return None
         if self._state == "verify":
             self._verify.append(fit.residual)
             self._decide_person()
@@ -435,15 +451,21 @@ class Restyler:
         if residual > self.model.residual_threshold:
             if len(self._verify) < VERIFY_FRAMES:
                 return  # not yet: keep looking
-            self._state = "stranger"
-            self._since_acquire = 0
-            self.stats.stranger = True
-            if not self._warned:
-                self._warned = True
-                self._warn(STRANGER_MESSAGE)
+            self._refuse()
         else:
             self._state = "track"
             self._since_acquire = 0  # the effect fades in from here
+
+    def _refuse(self) -> None:
+        """The face in view is not this person: leave frames alone, look again later."""
+        self._state = "stranger"
+        self._since_acquire = 0
+        self.stats.stranger = True
+        if self._tracker is not None:
+            self._tracker.reset()
+        if not self._warned:
+            self._warned = True
+            self._warn(STRANGER_MESSAGE)
 
     def _lose(self) -> None:
         self._state = "search" if self._state != "stranger" else "stranger"
@@ -455,6 +477,8 @@ class Restyler:
         self._since_acquire = 0
         if self._tracker is not None:
             self._tracker.reset()
+        if self._person is not None:
+            self._person.invalidate()
 
     # -- emitting ------------------------------------------------------------------------------
 

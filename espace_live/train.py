@@ -30,12 +30,16 @@ from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
 from espace_live.model import fit_auto_style, write_model_folder
+from espace_live.person import identity_from_frames
 
 #: Share of a take's frames that may lack a face before training refuses it.
 MAX_MISSING = 0.2
 #: The "not this person" threshold is this many times the median of the tracker's residual on
 #: the training takes (a median, since a start from rough landmarks occasionally diverges).
 THRESHOLD_FACTOR = 6.0
+#: The identity template is the mean embedding of every this-many-th training frame (≈ 20 ms
+#: each); altered copies (``person.variants``) are made of every sixth of those.
+IDENTITY_EVERY = 8
 
 
 @dataclass(frozen=True)
@@ -261,6 +265,15 @@ def residual_threshold(
     return float(np.median(r) * THRESHOLD_FACTOR), r
 
 
+def _identity_frames(takes: list[TakeData], *,
+                     every: int = IDENTITY_EVERY) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Every ``every``-th training frame with a face, and the landmarker's points on it."""
+    for data in takes:
+        for i, frame in enumerate(_frames(data.take.path)):
+            if i % every == 0 and i < len(data.points) and np.isfinite(data.points[i]).all():
+                yield frame.image, data.points[i]
+
+
 def train(
     takes: Sequence[Take],
     out_dir: str | Path,
@@ -359,6 +372,9 @@ def train(
     t0 = time.perf_counter()
     say("calibrating the person check")
     threshold, own = residual_threshold(app, data)
+    say("calibrating the identity check")
+    identity, identity_stats = identity_from_frames(
+        _identity_frames(data), landmarker=landmarker)
     timings["calibration_s"] = time.perf_counter() - t0
 
     recon = bilinear.stack(y3) - asym.W.reshape(len(styles) * y3.shape[2], j) @ asym.B
@@ -388,6 +404,8 @@ def train(
         bundle=opts.bundle, auto_style=auto, residual_threshold=threshold, stats=stats,
         report_html=html, report_assets=assets, style_mean_y=mean_y,
         residual_measure="tracker_fit",
+        identity={"template": identity.template, "accept": identity.accept,
+                  "keep": identity.keep, "calibration": identity_stats},
         basis_dtype=opts.basis_dtype,  # type: ignore[arg-type]
     )
     timings["write_s"] = time.perf_counter() - t0
