@@ -27,6 +27,7 @@ with a one-line notice.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -356,10 +357,16 @@ class PersonCheck:
             self._pending = None
 
 
+@functools.lru_cache(maxsize=1)
+def shared_embedder() -> FaceEmbedder:
+    """One embedder (one onnxruntime session, ≈ 0.1 s to make) for every check of a process."""
+    return FaceEmbedder()
+
+
 def person_check_for(model: Any, warn: Callable[[str], None]) -> PersonCheck | None:
     """The check for a loaded model; None (with the one-line notice) without a template."""
     identity = PersonIdentity.from_model(model)
     if identity is None:
         warn(NO_TEMPLATE_NOTICE)
         return None
-    return PersonCheck(identity)
+    return PersonCheck(identity, embedder=shared_embedder())
