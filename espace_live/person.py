@@ -50,9 +50,11 @@ RECHECK_FRAMES = 45
 #: A background check's result is applied this many frames after it was asked for.
 RESULT_DELAY = 5
 #: The grey signature's side and the correlation with the last checked signature below which
-#: the identity is checked at once.
+#: the identity is checked at once. Measured on the synthetic actor (every 3rd frame of a
+#: talking clip against its first): 0.77–1.0, and 0.93–0.95 under ×1.4 exposure or a cooler
+#: light; other faces put in its place (the cameraman, two real people): −0.05 to 0.27.
 SIGNATURE_SIZE = 32
-SIGNATURE_DRIFT = 0.80
+SIGNATURE_DRIFT = 0.60
 #: Calibration: accept at least this similarity (OpenCV Zoo's SFace threshold is 0.363), and
 #: at least this much above the most similar stranger of the bank.
 ACCEPT_FLOOR = 0.40
