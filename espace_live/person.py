@@ -45,8 +45,10 @@ from espace_live.face.identity import (
 )
 from espace_live.samples import Samples
 
-#: While tracking, the identity is embedded again every this many frames (1.5 s at 30 fps).
-RECHECK_FRAMES = 45
+#: While tracking, the identity is embedded again every this many frames (3 s at 30 fps): an
+#: embedding takes ≈ 20 ms of CPU (31 ms on a loaded machine), ≈ 0.25 ms per frame amortised
+#: here; a swap of person is caught sooner by the drift of the signature or a cut of the track.
+RECHECK_FRAMES = 90
 #: A background check's result is applied this many frames after it was asked for.
 RESULT_DELAY = 5
 #: The grey signature's side and the correlation with the last checked signature below which
@@ -141,7 +143,7 @@ def variants(image: np.ndarray) -> Iterable[np.ndarray]:
     for gain in (0.6, 1.4):
         yield np.clip(f * gain, 0, 255).astype(np.uint8)
     for rgb in ((1.15, 1.0, 0.8), (0.8, 1.0, 1.2)):
-        yield np.clip(f * np.float32(rgb), 0, 255).astype(np.uint8)
+        yield np.clip(f * np.asarray(rgb, np.float32), 0, 255).astype(np.uint8)
     h, w = image.shape[:2]
     small = cv2.resize(image, (w // 3, h // 3), interpolation=cv2.INTER_AREA)
     yield cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
