@@ -2,11 +2,11 @@
 
 - strangers: frames restyled (must be 0) of every recorded clip of real people in
   ``../shared/realclips`` beside the checkout, when that folder is there (test data: never
-  shipped; the first 45 frames of each with ``--quick``, all of them otherwise), and of
+  shipped; the first 15 frames of each with ``--quick``, all of them otherwise), and of
   synthetic strangers (the cameraman of ``skimage.data.camera()`` put where the actor's face
-  was, and the synthetic ``stranger`` scenario);
+  was, and, but for ``--quick``, the synthetic ``stranger`` scenario);
 - the own person (the synthetic actor, ``piper`` at 640×480): share of visible frames restyled,
-  plain and under ±40 % exposure and a warmer and a cooler light;
+  plain and under ±40 % exposure and a warmer and a cooler light (``--quick``: plain and −40 %);
 - cost: the check's own time on the filter's thread per frame (p50, p99 over every frame of
   the own-person runs; the background rechecks run in a worker thread and are not in it), one
   embedding (p50, p99), and the filter's time per frame (``Restyler.push``) with the check and
@@ -24,7 +24,7 @@ import numpy as np
 from espace_live.bench.registry import Budget, register
 
 REPEATS = {"quick": 1, "full": 3, "long": 3}
-REAL_FRAMES = {"quick": 45, "full": None, "long": None}
+REAL_FRAMES = {"quick": 15, "full": None, "long": None}
 REALCLIPS = Path(__file__).resolve().parents[2].parent / "shared" / "realclips"
 
 
@@ -143,9 +143,12 @@ def bench_person(budget: Budget) -> dict[str, Any]:
         render_clip(own_path, style="happy", passage="piper", seed=21)
         own = list(decode_frames(own_path))
         visible = np.load(own_path.with_suffix(".npz"))["visible"]
-        stranger_path = tmp / "stranger.mp4"
-        render_clip(stranger_path, style="happy", passage="piper", seed=22, scenario="stranger")
-        synthetic = {"stranger-scenario": list(decode_frames(stranger_path))}
+        synthetic = {}
+        if budget != "quick":
+            stranger_path = tmp / "stranger.mp4"
+            render_clip(stranger_path, style="happy", passage="piper", seed=22,
+                        scenario="stranger")
+            synthetic["stranger-scenario"] = list(decode_frames(stranger_path))
     cam = np.repeat(skdata.camera()[..., None], 3, axis=2)
     synthetic["cameraman-in-place"] = [_placed(cam, own[0])] * 90
 
@@ -172,6 +175,8 @@ def bench_person(budget: Budget) -> dict[str, Any]:
     # The own person, and the cost.
     alter = {"plain": (1.0, 1.0, 1.0), "exposure-40": (0.6, 0.6, 0.6),
              "exposure+40": (1.4, 1.4, 1.4), "warm": (1.15, 1.0, 0.8), "cool": (0.8, 1.0, 1.2)}
+    if budget == "quick":
+        alter = {k: alter[k] for k in ("plain", "exposure-40")}
     kept: dict[str, float] = {}
     check_s: list[float] = []
     with_s: list[float] = []
