@@ -11,7 +11,8 @@ When it runs (a decision per track, :class:`PersonCheck`):
 
 - when a track starts (a face appears, or re-appears after a loss): every whole face in view is
   embedded and only the best one at or above ``accept`` may be tracked; nothing is restyled
-  before it passes, not one frame;
+  before it passes, not one frame; when none passes, the next frames look again, and after
+  :data:`ACQUIRE_TRIES` in a row the faces in view are strangers;
 - after a cut of the track (the fit looked lost, part of the face left the frame): again before
   the effect resumes;
 - while tracking, every :data:`RECHECK_FRAMES` frames, in a worker thread whose result is
@@ -49,6 +50,11 @@ from espace_live.samples import Samples
 #: embedding takes ≈ 20 ms of CPU (31 ms on a loaded machine), ≈ 0.25 ms per frame amortised
 #: here; a swap of person is caught sooner by the drift of the signature or a cut of the track.
 RECHECK_FRAMES = 90
+#: A new face that is not (yet) this person is looked at again on this many frames in a row
+#: before it is called a stranger: a face coming back into the frame is embedded while its
+#: landmarks settle (measured on ``leave-return``: 0.34 two frames after it is back in view,
+#: against 0.79 for the same face before it left; threshold 0.40).
+ACQUIRE_TRIES = 4
 #: A background check's result is applied this many frames after it was asked for.
 RESULT_DELAY = 5
 #: The grey signature's side and the correlation with the last checked signature below which
@@ -265,6 +271,7 @@ class PersonCheck:
         self._checked_at = -(10**9)
         self._signature: np.ndarray | None = None
         self._due_now = True
+        self._misses = 0
         self.frame_s = Samples()
         self._spent = 0.0
 
@@ -303,8 +310,19 @@ class PersonCheck:
         scored = [(self._similarity(image, f.landmarks), i) for i, f in enumerate(faces)]
         ok = sorted((s, i) for s, i in scored if s >= self.identity.accept)[::-1]
         if ok:
+            self._misses = 0
             self._passed(image, faces[ok[0][1]].landmarks)
+        else:
+            self._misses += 1
         return [faces[i] for _, i in ok]
+
+    def give_up(self) -> bool:
+        """After a :meth:`pick` found nobody: whether the faces in view are strangers now
+        (:data:`ACQUIRE_TRIES` picks in a row found nobody), else look again next frame."""
+        if self._misses < ACQUIRE_TRIES:
+            return False
+        self._misses = 0
+        return True
 
     def invalidate(self) -> None:
         """The track was cut: check again before the effect resumes."""

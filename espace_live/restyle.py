@@ -399,7 +399,8 @@ class Restyler:
         if self._person is not None:
             faces = self._person.pick(image, faces)  # only this person's faces, best first
             if not faces:
-                self._refuse()
+                if self._person.give_up():
+                    self._refuse()
                 return None
         fits = [(self._measure(image, f), f) for f in faces[:3]]
         best, face = min(fits, key=lambda fv: fv[0].residual)
