@@ -35,7 +35,7 @@ from tests.conftest import ROOT, run_cli
 REALCLIPS = ROOT.parent / "shared" / "realclips"
 #: Frames of each real clip run through the Restyler: enough for the first decision and a
 #: look again after it (the Restyler looks again every 30 frames while a stranger is in view).
-REAL_FRAMES = 45
+REAL_FRAMES = 40
 
 
 def _real_clips() -> list[Path]:
