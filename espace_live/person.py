@@ -28,7 +28,10 @@ with a one-line notice.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
+import os
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -46,6 +49,8 @@ from espace_live.face.identity import (
 )
 from espace_live.samples import Samples
 
+#: The background recheck's thread runs at this nice value (Linux), below the filter's threads.
+BACKGROUND_NICE = 10
 #: While tracking, the identity is embedded again every this many frames (3 s at 30 fps): an
 #: embedding takes ≈ 20 ms of CPU (31 ms on a loaded machine), ≈ 0.25 ms per frame amortised
 #: here; a swap of person is caught sooner by the drift of the signature or a cut of the track.
@@ -55,8 +60,9 @@ RECHECK_FRAMES = 90
 #: landmarks settle (measured on ``leave-return``: 0.34 two frames after it is back in view,
 #: against 0.79 for the same face before it left; threshold 0.40).
 ACQUIRE_TRIES = 4
-#: A background check's result is applied this many frames after it was asked for.
-RESULT_DELAY = 5
+#: A background check's result is applied this many frames after it was asked for (the
+#: filter waits for it there if it is late: 5 frames made it wait 43 ms on a loaded machine).
+RESULT_DELAY = 15
 #: The grey signature's side and the correlation with the last checked signature below which
 #: the identity is checked at once. Measured on the synthetic actor (every 3rd frame of a
 #: talking clip against its first): 0.77–1.0, and 0.93–0.95 under ×1.4 exposure or a cooler
@@ -229,6 +235,13 @@ def identity_from_frames(
 # The check at run time
 
 
+def _lower_priority() -> None:
+    # The background recheck must not take the CPU from the filter, decoder or encoder: on Linux
+    # a thread has its own nice value (elsewhere this does nothing).
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICE)
+
+
 def _signature(image: np.ndarray, points: np.ndarray) -> np.ndarray:
     m = alignment(five_points(points), size=SIGNATURE_SIZE)
     crop = cv2.warpAffine(image, m, (SIGNATURE_SIZE, SIGNATURE_SIZE), flags=cv2.INTER_AREA)
@@ -361,7 +374,8 @@ class PersonCheck:
             crop = aligned_crop(image, points)
             if self._pool is None:
                 self._pool = concurrent.futures.ThreadPoolExecutor(
-                    max_workers=1, thread_name_prefix="espace-identity")
+                    max_workers=1, thread_name_prefix="espace-identity",
+                    initializer=_lower_priority)
             self.embeddings += 1
             self._pending = self._pool.submit(self.embedder.embed_crop, crop)
             self._pending_at = self._frame
