@@ -169,7 +169,7 @@ def bench_person(budget: Budget) -> dict[str, Any]:
         "clips": len(real), "frames": sum(r["frames"] for r in real.values()),
         "restyled": sum(r["restyled"] for r in real.values()),
         "runs_with_one_message": sum(r["messages"] == 1 for r in real.values()),
-        "per_clip": real, "folder": str(REALCLIPS) if real else "absent"}
+        "per_clip": real, "folder": "../shared/realclips" if real else "absent"}
     result["synthetic_strangers"] = synth_rows
 
     # The own person, and the cost.
