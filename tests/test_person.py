@@ -169,10 +169,16 @@ def _without_identity(src: Path, dst: Path) -> Path:
 
 
 def test_a_folder_without_a_template_keeps_the_residual_check_with_a_notice(
-    trained_model: tuple[Path, dict[str, Any]], own_frames: list[np.ndarray], tmp_path: Path
+    trained_model: tuple[Path, dict[str, Any]], own_frames: list[np.ndarray], tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
+    from espace_live.cli import main
+
     old = load_model(_without_identity(trained_model[0], tmp_path / "old"))
     assert "identity" not in old.manifest and PersonIdentity.from_model(old) is None
+    assert main(["info", str(old.path)]) == 0 and main(["info", str(trained_model[0])]) == 0
+    printed = capsys.readouterr().out
+    assert "identity     none" in printed and "accept 0." in printed
     said: list[str] = []
     changed = _restyle(old, own_frames[:40], warn=said.append)
     assert said == [NO_TEMPLATE_NOTICE]

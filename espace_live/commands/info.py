@@ -29,6 +29,12 @@ def main(args: argparse.Namespace) -> int:
     auto = m["auto_style"]
     print(f"auto style window {auto['window']} frames, margin {auto['margin']}")
     print(f"person check: residual threshold {m['residual_threshold']:.3f}")
+    ident = m.get("identity")
+    if isinstance(ident, dict):
+        print(f"identity     {ident['embedder']}: accept {ident['accept']:.3f}, "
+              f"keep {ident['keep']:.3f} (cosine similarity with the template)")
+    else:
+        print("identity     none (an older model: the residual check alone)")
     rows: list[tuple[str, str]] = []
     _flat("", m.get("training", {}), rows)
     for key, value in rows:
