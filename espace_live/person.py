@@ -171,7 +171,7 @@ def calibrate(own: np.ndarray, altered: np.ndarray,
     own : (N, 128) ndarray
         Embeddings of training frames (unaltered): the template is their normalised mean.
     altered : (A, 128) ndarray
-        Embeddings of altered training frames (:func:`variants`).
+        Embeddings of altered training frames (:func:`variants`): reported in the figures.
     strangers : (M, 128) ndarray
         Other faces (:func:`stranger_bank`).
 
@@ -185,31 +185,42 @@ def calibrate(own: np.ndarray, altered: np.ndarray,
     if len(own) == 0:
         raise ValueError("no training frame could be embedded")
     template = normalised(own.mean(axis=0))
-    person = np.concatenate([own, normalised(np.asarray(altered).reshape(-1, 128))]) @ template
-    strange = normalised(np.asarray(strangers).reshape(-1, 128)) @ template
+    person = own @ template
+    alt = normalised(np.asarray(altered, np.float32).reshape(-1, 128)) @ template
+    strange = normalised(np.asarray(strangers, np.float32).reshape(-1, 128)) @ template
     worst_stranger = float(strange.max()) if strange.size else 0.0
+    # The thresholds come from the takes' own frames; the altered copies are reported only:
+    # their low tail (a third of the size, blurred) moves with which frames were sampled
+    # (0.46 or 0.38 at the 0.5th percentile on the same takes) and must not pull the
+    # threshold down to the strangers.
     own_low = float(np.percentile(person, 0.5))
     accept = max(ACCEPT_FLOOR, worst_stranger + STRANGER_MARGIN)
     if accept > own_low - 0.02:
-        # The person's own altered frames come close to the strangers: split the difference.
+        # The person's own frames come close to the strangers: split the difference.
         accept = max(0.5 * (own_low + worst_stranger), worst_stranger + 0.02)
     keep = max(accept - KEEP_SLACK, worst_stranger + 0.5 * STRANGER_MARGIN)
     keep = min(keep, accept)
+
+    def r4(v: float) -> float:
+        return round(float(v), 4)
+
     stats = {
-        "own_frames": len(own), "altered_frames": int(len(person) - len(own)),
-        "strangers": len(strange),
-        "own_similarity_p50": round(float(np.median(person)), 4),
-        "own_similarity_p0_5": round(own_low, 4),
-        "own_similarity_min": round(float(person.min()), 4),
-        "stranger_similarity_max": round(worst_stranger, 4),
-        "stranger_similarity_p50": round(float(np.median(strange)), 4) if strange.size else 0.0,
+        "own_frames": len(own), "altered_frames": len(alt), "strangers": len(strange),
+        "own_similarity_p50": r4(np.median(person)),
+        "own_similarity_p0_5": r4(own_low),
+        "own_similarity_min": r4(person.min()),
+        "altered_similarity_p50": r4(np.median(alt)) if alt.size else 0.0,
+        "altered_similarity_p0_5": r4(np.percentile(alt, 0.5)) if alt.size else 0.0,
+        "altered_similarity_min": r4(alt.min()) if alt.size else 0.0,
+        "stranger_similarity_max": r4(worst_stranger),
+        "stranger_similarity_p50": r4(np.median(strange)) if strange.size else 0.0,
     }
     return PersonIdentity(template, float(accept), float(keep)), stats
 
 
 def identity_from_frames(
     frames: Iterable[tuple[np.ndarray, np.ndarray]], *, landmarker: Any,
-    altered_every: int = 6, embedder: FaceEmbedder | None = None,
+    altered_every: int = 8, embedder: FaceEmbedder | None = None,
 ) -> tuple[PersonIdentity, dict[str, Any]]:
     """Embed the person's training frames (and altered copies of every ``altered_every``-th),
     the stranger bank, and :func:`calibrate`.
@@ -227,8 +238,13 @@ def identity_from_frames(
         own.append(emb.embed(image, points))
         if i % altered_every == 0:
             altered += [emb.embed(v, points) for v in variants(image)]
-    bank = stranger_bank(landmarker, emb)
-    return calibrate(np.asarray(own), np.asarray(altered), bank)
+    global _BANK
+    if _BANK is None:  # the same faces for every training of a process
+        _BANK = stranger_bank(landmarker, emb)
+    return calibrate(np.asarray(own), np.asarray(altered), _BANK)
+
+
+_BANK: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------------------------

@@ -38,8 +38,8 @@ MAX_MISSING = 0.2
 #: the training takes (a median, since a start from rough landmarks occasionally diverges).
 THRESHOLD_FACTOR = 6.0
 #: The identity template is the mean embedding of every this-many-th training frame (≈ 20 ms
-#: each); altered copies (``person.variants``) are made of every sixth of those.
-IDENTITY_EVERY = 8
+#: each); altered copies (``person.variants``) are made of every eighth of those.
+IDENTITY_EVERY = 12
 
 
 @dataclass(frozen=True)
