@@ -19,7 +19,8 @@ from typing import Any, NoReturn
 from espace_live import __version__
 from espace_live.errors import EspaceError, UsageError
 
-SUBCOMMANDS = ("run", "train", "synth", "landmarks", "record", "info", "bench", "demo")
+SUBCOMMANDS = ("run", "batch", "train", "synth", "landmarks", "record", "info", "bench",
+               "demo")
 
 
 def _say(message: str) -> None:
@@ -73,6 +74,37 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         metavar="OUTPUT",
         help="'-' (stdout, NUT unless -f; default), a file, udp://…, srt://…, vcam, null",
     )
+    _add_restyle_options(p)
+    p.add_argument(
+        "--drop",
+        choices=("never", "oldest"),
+        default=None,
+        help="when the filter falls behind: never drop (files, pipes) or drop the oldest "
+        "frame (cameras, network; default by input kind)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=_positive_float,
+        metavar="S",
+        help="give up (output finalised, exit 1) when a live input delivers nothing for S "
+        "seconds (default 5 for cameras, 10 for network streams, none for files and pipes)",
+    )
+    _add_encoder_options(p)
+    p.add_argument(
+        "--fps",
+        type=_positive_float,
+        metavar="N",
+        help="a camera's capture rate (never resamples a file or stream)",
+    )
+    p.add_argument(
+        "--passthrough",
+        action="store_true",
+        help="decode and re-encode with the filter skipped: the speed baseline",
+    )
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _add_restyle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--model", metavar="DIR", help="model folder (default: the shipped models/default)"
     )
@@ -116,20 +148,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="output the model's reconstruction (the paper's eq. 13), for comparison",
     )
-    p.add_argument(
-        "--drop",
-        choices=("never", "oldest"),
-        default=None,
-        help="when the filter falls behind: never drop (files, pipes) or drop the oldest "
-        "frame (cameras, network; default by input kind)",
-    )
-    p.add_argument(
-        "--timeout",
-        type=_positive_float,
-        metavar="S",
-        help="give up (output finalised, exit 1) when a live input delivers nothing for S "
-        "seconds (default 5 for cameras, 10 for network streams, none for files and pipes)",
-    )
+
+
+def _add_encoder_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "-f",
         "--format",
@@ -146,17 +167,38 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="x264 preset (default veryfast for files, ultrafast for live outputs)",
     )
-    p.add_argument(
-        "--fps",
-        type=_positive_float,
-        metavar="N",
-        help="a camera's capture rate (never resamples a file or stream)",
-    )
-    p.add_argument(
-        "--passthrough",
-        action="store_true",
-        help="decode and re-encode with the filter skipped: the speed baseline",
-    )
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must not be negative: {text!r}")
+    return value
+
+
+def _add_batch_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="video files, globs ('lectures/*.mp4') or folders (searched recursively)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR",
+                   help="the output folder: OUT_DIR/<input stem>.<ext> and OUT_DIR/batch.json")
+    _add_restyle_options(p)
+    _add_encoder_options(p)
+    p.add_argument("--passthrough", action="store_true",
+                   help="decode and re-encode with the filter skipped")
+    p.add_argument("--engine", choices=("local", "dask"), default="local",
+                   help="local: a process pool on this machine (default); dask: a Dask cluster")
+    p.add_argument("--address", metavar="URL",
+                   help="the Dask scheduler (tcp://HOST:8786); default: a local cluster")
+    p.add_argument("--workers", type=_int_range(1, 1024), metavar="N",
+                   help="worker processes (default: the number of cores)")
+    p.add_argument("--segment", type=_non_negative_float, default=60.0, metavar="S",
+                   help="cut files longer than S seconds at keyframes and restyle the pieces "
+                   "in parallel (default 60; 0 never cuts)")
+    p.add_argument("--overlap", type=_non_negative_float, default=1.0, metavar="S",
+                   help="seconds each piece starts early to warm up, discarded (default 1)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
@@ -174,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="restyle a video (the default subcommand)")
     _add_run_options(run)
+
+    batch = sub.add_parser("batch", help="restyle many files into a folder, here or on a Dask "
+                           "cluster")
+    _add_batch_options(batch)
 
     train = sub.add_parser("train", help="train a model folder from takes of one text in styles")
     train.add_argument("--take", action="append", required=True, metavar="STYLE=PATH")

@@ -55,6 +55,14 @@ _COPYABLE: dict[str, set[str] | None] = {
     "yuv4mpegpipe": set(),
 }
 _NO_AUDIO_FORMATS = {"yuv4mpegpipe"}
+
+
+def audio_copyable(fmt: str, codec: str) -> bool:
+    """Whether container ``fmt`` takes audio of ``codec`` as a stream copy (else re-encoded)."""
+    allowed = _COPYABLE.get(fmt, set())
+    return allowed is None or codec in allowed
+
+
 _DEFAULT_VIDEO_CODEC = {"webm": "libvpx-vp9", "yuv4mpegpipe": "rawvideo"}
 
 
