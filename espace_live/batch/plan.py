@@ -214,8 +214,9 @@ class Segment:
 
 
 def plan_segments(info: Probe, *, segment: float, overlap: float, fmt: str) -> list[Segment]:
-    """Cut a file at keyframes near every ``segment`` seconds; one whole segment when it is
-    short, has no keyframes to cut at, or its output cannot be joined by copying."""
+    """Cut a file every ``segment`` seconds, at the nearest keyframe where one lies within a
+    quarter segment; one whole segment when the file is short or its output cannot be joined
+    by copying."""
     whole = [Segment(0, None, None, None)]
     if not segment or info.duration <= segment or fmt not in JOINABLE_FORMATS:
         return whole
@@ -228,10 +229,13 @@ def plan_segments(info: Probe, *, segment: float, overlap: float, fmt: str) -> l
     target = info.start_pts + seg_ticks
     kfs = [k for k in info.keyframes if k > info.start_pts]
     # A last piece shorter than half a segment is folded into the one before it.
-    while target < end - seg_ticks // 2 and kfs:
-        best = min(kfs, key=lambda k: abs(k - target))
-        if (not cuts or best > cuts[-1]) and best < end:
-            cuts.append(best)
+    while target < end - seg_ticks // 2:
+        near = min(kfs, key=lambda k: abs(k - target)) if kfs else None
+        # Far from any keyframe (a file with keyframes minutes apart) the cut is made where it
+        # is due: the piece then decodes from the keyframe before it, which costs decoding only.
+        cut = near if near is not None and abs(near - target) <= seg_ticks // 4 else target
+        if (not cuts or cut > cuts[-1]) and cut < end:
+            cuts.append(cut)
         target += seg_ticks
     if not cuts:
         return whole

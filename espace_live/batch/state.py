@@ -71,8 +71,10 @@ class BatchState:
 
     def _save(self) -> None:
         text = dumps({"schema": SCHEMA, "files": self.files})
-        fd, tmp = tempfile.mkstemp(prefix=".batch.", suffix=".json.tmp", dir=self.path.parent)
+        tmp = ""
         try:
+            fd, tmp = tempfile.mkstemp(prefix=".batch.", suffix=".json.tmp",
+                                       dir=self.path.parent)
             with os.fdopen(fd, "w") as f:
                 f.write(text + "\n")
                 f.flush()
@@ -80,5 +82,6 @@ class BatchState:
             os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the record from other readers
             os.replace(tmp, self.path)
         except OSError as exc:
-            Path(tmp).unlink(missing_ok=True)
+            if tmp:
+                Path(tmp).unlink(missing_ok=True)
             raise OutputError(f"cannot write {self.path}: {exc.strerror or exc}") from exc
