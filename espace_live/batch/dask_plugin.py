@@ -28,11 +28,13 @@ class ModelPlugin(WorkerPlugin):
         self.files = files
 
     def setup(self, worker: Any) -> None:
-        from espace_live.batch.work import install_model
+        from espace_live.batch.work import install_model, warm_up
         from espace_live.model import load_model
 
         folder = Path(worker.local_directory) / "espace-model" / self.name
         folder.mkdir(parents=True, exist_ok=True)
         for rel, data in self.files.items():
             (folder / rel).write_bytes(data)
-        install_model(self.model, load_model(folder))
+        model = load_model(folder)
+        warm_up(model)
+        install_model(self.model, model)

@@ -31,7 +31,8 @@ def _packets(container: Any, stream: Any, order: int,
             continue
         if shift is not None:
             if ticks is None:
-                ticks = round(shift / as_fraction(packet.time_base) - Fraction(packet.pts))
+                tb = as_fraction(packet.time_base) or Fraction(1, 90000)
+                ticks = round(shift / tb - Fraction(packet.pts))
             packet.pts += ticks
             if packet.dts is None:
                 leading.append(packet)

@@ -65,6 +65,38 @@ class RestyleOptions:
         return out
 
 
+def check_options(options: RestyleOptions) -> None:
+    """Refuse bad restyle options before any worker starts, from the model's manifest alone
+    (loading the model itself is each worker's business).
+
+    Raises
+    ------
+    UsageError
+        An unknown style or a bad mix, a look-ahead out of range, a negative strength.
+    ModelError
+        No readable manifest in the model folder.
+    """
+    from espace_live.autostyle import parse_mix
+    from espace_live.errors import ModelError
+    from espace_live.resources import model_path
+
+    if options.passthrough:
+        return
+    if options.strength < 0 or options.texture_strength < 0:
+        raise UsageError("--strength and --texture-strength must not be negative")
+    folder = Path(options.model) if options.model else model_path("default")
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        styles, bundle = list(manifest["styles"]), int(manifest["bundle"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ModelError(f"{folder} is not a model folder (no readable manifest.json)") from exc
+    parse_mix(options.style, styles)
+    if options.source_style != "auto":
+        parse_mix(options.source_style, styles)
+    if options.lookahead is not None and not 0 <= options.lookahead <= bundle - 1:
+        raise UsageError(f"--lookahead must be in 0..{bundle - 1}, got {options.lookahead}")
+
+
 def model_digest(model: str | None) -> str:
     """sha256 of a model folder's manifest (the shipped default when ``model`` is None)."""
     from espace_live.resources import model_path

@@ -80,7 +80,13 @@ def init_worker(model: str | None, load: bool = True) -> None:
     """A local worker's start: Ctrl-C belongs to the batch, and the model is loaded once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if load:
-        cached_model(model)
+        warm_up(cached_model(model))
+
+
+def warm_up(model: Any) -> None:
+    """Build what every restyler of this process shares (the tracker's model, ≈ 0.3 s) now,
+    so that no file pays for it."""
+    _ = model.tracker_model
 
 
 def install_model(model: str | None, loaded: Any) -> None:

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from espace_live.batch.plan import RestyleOptions
+from espace_live.batch.plan import RestyleOptions, check_options
 from espace_live.batch.runner import Summary, run_batch
 from espace_live.errors import UsageError
 
@@ -108,13 +108,7 @@ def main(args: argparse.Namespace) -> int:
         strength=args.strength, texture_strength=args.texture_strength,
         lookahead=args.lookahead, absolute=args.absolute, passthrough=args.passthrough,
         format=args.format, codec=args.codec, crf=args.crf, preset=args.preset)
-    if not args.passthrough:
-        # A bad style or model is a usage error before any worker starts.
-        from espace_live.restyle import Restyler
-
-        Restyler(args.model, style=args.style, source_style=args.source_style,
-                 strength=args.strength, lookahead=args.lookahead,
-                 texture_strength=args.texture_strength, absolute=args.absolute)
+    check_options(options)  # a bad style is a usage error before any worker starts
     progress = BatchProgress()
     try:
         summary = run_batch(args.inputs, args.output, options, engine=args.engine,

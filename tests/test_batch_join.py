@@ -1,0 +1,102 @@
+"""Long files in segments: every frame once, the timestamps and audio of a single run, and
+seams that do not show."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pytest
+from conftest import probe
+
+from espace_live.batch.plan import RestyleOptions, plan_segments
+from espace_live.batch.plan import probe as probe_plan
+from espace_live.batch.runner import run_batch
+from espace_live.bench.timing import time_run
+from espace_live.media.testclip import write_test_clip
+
+
+def _same_as_single_run(single: Path, joined: Path, frames: int) -> None:
+    a, b = probe(single), probe(joined)
+    assert b.indices == list(range(frames)) == a.indices
+    assert b.video_times == a.video_times  # the very timestamps, not merely close
+    assert b.audio_times == a.audio_times and b.audio_bytes == a.audio_bytes
+    assert b.audio_bytes  # and there is audio
+
+
+@pytest.mark.parametrize(("ext", "seconds", "segment"), [(".mp4", 180, 25), (".mkv", 40, 9)])
+def test_a_long_clip_in_segments_matches_a_single_run(
+    tmp_path: Path, ext: str, seconds: int, segment: float
+) -> None:
+    fps = 10
+    clip = write_test_clip(tmp_path / f"long{ext}", size=(128, 48), fps=fps,
+                           frames=seconds * fps)
+    single = tmp_path / f"single{ext}"
+    time_run(clip, str(single))  # what `espace-live run --passthrough` writes
+    summary = run_batch([str(clip)], tmp_path / "out", RestyleOptions(passthrough=True),
+                        workers=2, segment=segment, overlap=1.0)
+    rec = summary.records[0]
+    assert rec["status"] == "done" and rec["segments"] >= 4, rec
+    assert rec["frames"] == seconds * fps
+    _same_as_single_run(single, tmp_path / "out" / f"long{ext}", seconds * fps)
+    assert not list((tmp_path / "out").glob(".*"))  # segments and temporaries removed
+
+
+def _frames(path: Path) -> list[np.ndarray]:
+    with av.open(str(path)) as c:
+        return [f.to_ndarray(format="rgb24").astype(np.float32) for f in c.decode(video=0)]
+
+
+def test_seams_do_not_show(tmp_path: Path) -> None:
+    """The face-region difference between the segmented and the single-process output at the
+    seams is within 1.5× of the difference elsewhere.
+
+    Both are encoded losslessly (``--crf 0``), so what differs is the restyle alone. A restyle
+    depends on the stream's history (the eigen-tracker follows its own previous fits), so two
+    warm runs never agree exactly; the segments must be no further apart at their seams than
+    elsewhere. "Elsewhere" is every frame from the first seam on outside the seams' windows
+    (before it both runs have the same history and agree exactly).
+    """
+    pytest.importorskip("espeakng_loader")
+    from espace_live.restyle import Restyler
+    from espace_live.synth.clip import render_clip
+
+    clip = tmp_path / "talk.mp4"
+    render_clip(clip, style="happy", passage="piper", seed=3, size=(320, 240), fps=15)
+    single = tmp_path / "single.mp4"
+    time_run(clip, str(single), stage=Restyler(None, style="neutral"), crf=0)
+    opts = RestyleOptions(style="neutral", crf=0)
+    summary = run_batch([str(clip)], tmp_path / "out", opts, workers=2, segment=1.2,
+                        overlap=1.0)
+    assert summary.records[0]["status"] == "done"
+    joined = tmp_path / "out" / "talk.mp4"
+    n = len(np.load(clip.with_suffix(".npz"))["pts"])
+    a, b = probe(single), probe(joined)
+    assert len(b.video_times) == n and b.video_times == a.video_times
+    assert b.audio_bytes == a.audio_bytes
+
+    info = probe_plan(clip, segment=1.2)
+    segs = plan_segments(info, segment=1.2, overlap=1.0, fmt="mp4")
+    with av.open(str(clip)) as c:
+        pts = [f.pts for f in c.decode(video=0)]
+    seams = [int(np.searchsorted(pts, s.start)) for s in segs if s.start is not None]
+    assert len(seams) >= 3
+    landmarks = np.load(clip.with_suffix(".npz"))["landmarks"]
+    fa, fb = _frames(single), _frames(joined)
+    diff = np.empty(n)
+    for i in range(n):
+        mask = np.zeros(fa[i].shape[:2], np.uint8)
+        cv2.fillConvexPoly(mask, cv2.convexHull(landmarks[i].astype(np.int32)), 1)
+        mask = cv2.dilate(mask, np.ones((11, 11), np.uint8)).astype(bool)  # hull + 5 px
+        diff[i] = np.abs(fa[i] - fb[i])[mask].mean()
+    window = {j for s in seams for j in range(s - 2, s + 3)}
+    at_seams = diff[sorted(window)].mean()
+    elsewhere = diff[[i for i in range(seams[0], n) if i not in window]].mean()
+    report = json.dumps({"seams": round(float(at_seams), 3),
+                         "elsewhere": round(float(elsewhere), 3)})
+    assert diff[: seams[0] - 2].max() == 0.0, report  # the first segment is the single run
+    assert elsewhere > 0, report
+    assert at_seams <= 1.5 * elsewhere, report
