@@ -63,6 +63,26 @@ class Summary:
     engine: str = "local"
     interrupted: bool = False
     records: list[dict[str, Any]] = field(default_factory=list)
+    #: Per task: (worker, start, end) on the workers' wall clocks, and the batch's own start.
+    timeline: list[tuple[str, float, float]] = field(default_factory=list)
+    started: float = 0.0
+
+    def scheduling(self) -> dict[str, float]:
+        """The engine's time outside the tasks: ``startup_s`` from the batch's start to the
+        first task's, and ``gap_s_per_task``, the mean time a worker waited between finishing
+        one task and starting its next (dispatch, results, bookkeeping)."""
+        if not self.timeline:
+            return {"startup_s": 0.0, "gap_s_per_task": 0.0}
+        first = min(t[1] for t in self.timeline)
+        gaps: list[float] = []
+        by_worker: dict[str, list[tuple[float, float]]] = {}
+        for worker, start, end in self.timeline:
+            by_worker.setdefault(worker, []).append((start, end))
+        for spans in by_worker.values():
+            spans.sort()
+            gaps += [max(0.0, b[0] - a[1]) for a, b in zip(spans, spans[1:], strict=False)]
+        return {"startup_s": first - self.started,
+                "gap_s_per_task": sum(gaps) / len(gaps) if gaps else 0.0}
 
     @property
     def fps(self) -> float:
@@ -125,6 +145,7 @@ def run_batch(
     Summary
     """
     t_start = time.perf_counter()
+    wall_start = time.time()
     report = reporter or _Quiet()
     out = Path(out_dir)
     try:
@@ -137,7 +158,7 @@ def run_batch(
     state = BatchState(out)
     files = plan.expand_inputs(inputs, exclude=out)
     opts_rec = options.record(segment=segment, overlap=overlap)
-    summary = Summary(engine=engine)
+    summary = Summary(engine=engine, started=wall_start)
     jobs = _plan(files, out, options, opts_rec, state, summary, segment, overlap, report)
     tasks = sorted((t for j in jobs.values() for t in j.tasks),
                    key=lambda t: -t.frames_estimate)
@@ -157,6 +178,8 @@ def run_batch(
                 job.results[result.key] = result
                 summary.worker_s += result.setup_s + result.run_s
                 summary.setup_s += result.setup_s
+                if result.started:
+                    summary.timeline.append((result.worker, result.started, result.ended))
                 report.task_done(result.frames)
                 if len(job.results) == len(job.tasks):
                     _finish(job, state, summary, report)

@@ -68,6 +68,8 @@ class TaskResult:
     run_s: float = 0.0
     worker: str = ""
     first_time: Fraction | None = None  # seconds: the first frame written, on the input's clock
+    started: float = 0.0  # wall clock (time.time()) when the worker began and ended the task
+    ended: float = 0.0
 
 
 def _model_key(model: str | None) -> str:
@@ -210,6 +212,7 @@ def _decoded(container: Any, vs: Any) -> Iterator[Any]:
 def run_task(task: Task) -> TaskResult:
     """Restyle one file or segment into ``task.output``; never raises for a bad input."""
     worker = f"{socket.gethostname()}:{os.getpid()}"
+    wall0 = time.time()
     t0 = time.perf_counter()
     try:
         opts = task.options
@@ -240,7 +243,7 @@ def run_task(task: Task) -> TaskResult:
             stats = pipeline.run(frames, sink, stage=window)
         t2 = time.perf_counter()
         return TaskResult(task.key, True, None, stats.frames_out, t1 - t0, t2 - t1, worker,
-                          window.first_time)
+                          window.first_time, wall0, time.time())
     except EspaceError as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     except MemoryError:
@@ -248,4 +251,5 @@ def run_task(task: Task) -> TaskResult:
     except Exception as exc:
         reason = f"internal error: {type(exc).__name__}: {exc}".splitlines()[0]
     Path(task.output).unlink(missing_ok=True)
-    return TaskResult(task.key, False, reason, 0, 0.0, time.perf_counter() - t0, worker)
+    return TaskResult(task.key, False, reason, 0, 0.0, time.perf_counter() - t0, worker,
+                      None, wall0, time.time())
