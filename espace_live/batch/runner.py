@@ -10,6 +10,7 @@ records stay as they were, so a rerun resumes.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from collections.abc import Sequence
@@ -80,7 +81,7 @@ class Summary:
             by_worker.setdefault(worker, []).append((start, end))
         for spans in by_worker.values():
             spans.sort()
-            gaps += [max(0.0, b[0] - a[1]) for a, b in zip(spans, spans[1:], strict=False)]
+            gaps += [max(0.0, b[0] - a[1]) for a, b in itertools.pairwise(spans)]
         return {"startup_s": first - self.started,
                 "gap_s_per_task": sum(gaps) / len(gaps) if gaps else 0.0}
 
