@@ -29,7 +29,8 @@ from espace_live.errors import EspaceError, OutputError
 class Reporter(Protocol):
     """What the batch tells as it goes (the command's progress bar, or nothing)."""
 
-    def planned(self, files: int, frames: int) -> None: ...
+    def planned(self, files: int, frames: int) -> None:
+        """Called once planning is done: every input file, and the frames to restyle."""
 
     def task_done(self, frames: int) -> None: ...
 
@@ -159,11 +160,11 @@ def run_batch(
     state = BatchState(out)
     files = plan.expand_inputs(inputs, exclude=out)
     opts_rec = options.record(segment=segment, overlap=overlap)
-    summary = Summary(engine=engine, started=wall_start)
+    summary = Summary(engine=engine, started=wall_start, workers=workers or os.cpu_count() or 1)
     jobs = _plan(files, out, options, opts_rec, state, summary, segment, overlap, report)
     tasks = sorted((t for j in jobs.values() for t in j.tasks),
                    key=lambda t: -t.frames_estimate)
-    report.planned(len(jobs), sum(t.frames_estimate for t in tasks))
+    report.planned(len(files), sum(t.frames_estimate for t in tasks))
     summary.tasks = len(tasks)
     if not tasks:
         summary.elapsed = time.perf_counter() - t_start

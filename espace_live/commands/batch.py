@@ -28,6 +28,8 @@ class BatchProgress:
         self._shown = False
 
     def planned(self, files: int, frames: int) -> None:
+        """``files``: every input, including those already recorded (done, failed, skipped)
+        while planning; ``frames``: the frames still to restyle."""
         self._files, self._frames_total = files, frames
         self._t0 = time.perf_counter()
         self._draw()
@@ -38,9 +40,8 @@ class BatchProgress:
 
     def file_done(self, record: dict[str, Any]) -> None:
         status = record["status"]
-        if status in ("done", "failed") and record.get("input") and self._files:
-            self._files_done += 1
-            self._failed += status == "failed"
+        self._files_done += 1
+        self._failed += status == "failed"
         if self.tty and status != "failed":
             self._draw()
             return
