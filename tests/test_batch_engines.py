@@ -91,16 +91,15 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(
     # interrupted part-way.
     big = tmp_path / "big"
     big.mkdir()
-    for i in range(3):
-        write_test_clip(big / f"long{i}.mp4", size=(96, 64), fps=10, frames=40)
+    for i in range(4):
+        write_test_clip(big / f"long{i}.mp4", size=(96, 64), fps=10, frames=120)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "espace_live", "batch", str(big), "-o", str(out),
            "--workers", "1", "--segment", "0"]
     proc = subprocess.Popen(cmd, env=cli_env, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(out.glob(".*.part*")):
-        time.sleep(0.1)
-    time.sleep(0.5)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()
@@ -110,8 +109,8 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(
     files = json.loads(state.read_text())["files"] if state.exists() else {}
     for rec in files.values():  # whatever is recorded done is complete
         assert rec["status"] == "done" and probe(rec["output"]).indices
-    assert len(files) < 3
+    assert len(files) < 4
     res = run_cli(cmd[3:], env=cli_env, timeout=300)
     assert res.returncode == 0, res.stderr.decode()
     files = json.loads(state.read_text())["files"]
-    assert sorted(r["status"] for r in files.values()) == ["done"] * 3
+    assert sorted(r["status"] for r in files.values()) == ["done"] * 4

@@ -27,17 +27,35 @@ def _same_as_single_run(single: Path, joined: Path, frames: int) -> None:
     assert b.audio_bytes  # and there is audio
 
 
-@pytest.mark.parametrize(("ext", "seconds", "segment"), [(".mp4", 180, 25), (".mkv", 40, 9)])
-def test_a_long_clip_in_segments_matches_a_single_run(
-    tmp_path: Path, ext: str, seconds: int, segment: float
+FPS, SECONDS = 10, 180
+
+
+@pytest.fixture(scope="module")
+def three_minutes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3-minute clip (10 fps, H.264 with a keyframe every 25 s, AAC) and its Matroska copy."""
+    d = tmp_path_factory.mktemp("long")
+    clip = write_test_clip(d / "long.mp4", size=(128, 48), fps=FPS, frames=SECONDS * FPS)
+    with av.open(str(clip)) as src, av.open(str(d / "long.mkv"), "w") as dst:
+        streams = {s.index: dst.add_stream_from_template(s) for s in src.streams}
+        for packet in src.demux():
+            if packet.size:
+                packet.stream = streams[packet.stream.index]
+                dst.mux(packet)
+    return d
+
+
+@pytest.mark.parametrize(("ext", "engine"), [(".mp4", "local"), (".mkv", "dask")])
+def test_a_3_minute_clip_in_segments_matches_a_single_run(
+    tmp_path: Path, three_minutes: Path, ext: str, engine: str
 ) -> None:
-    fps = 10
-    clip = write_test_clip(tmp_path / f"long{ext}", size=(128, 48), fps=fps,
-                           frames=seconds * fps)
+    if engine == "dask":
+        pytest.importorskip("distributed")
+    fps, seconds, segment = FPS, SECONDS, 25.0
+    clip = three_minutes / f"long{ext}"
     single = tmp_path / f"single{ext}"
     time_run(clip, str(single))  # what `espace-live run --passthrough` writes
     summary = run_batch([str(clip)], tmp_path / "out", RestyleOptions(passthrough=True),
-                        workers=2, segment=segment, overlap=1.0)
+                        engine=engine, workers=2, segment=segment, overlap=1.0)
     rec = summary.records[0]
     assert rec["status"] == "done" and rec["segments"] >= 4, rec
     assert rec["frames"] == seconds * fps
