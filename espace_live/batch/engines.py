@@ -16,9 +16,11 @@ model once per worker process, not once per file, and both retry the task of a w
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
+import sys
 import uuid
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -154,12 +156,15 @@ class DaskEngine:
         The model folder; its files are sent to each worker once.
     load_model : bool
         False for ``--passthrough``.
+    worker_log : Path, optional
+        Where a local cluster's worker processes write their stderr (their warnings, and the
+        tracebacks Dask's processes print when they are shut down on Ctrl-C); default: ours.
     """
 
     name = "dask"
 
     def __init__(self, address: str | None, workers: int, model: str | None, *,
-                 load_model: bool = True) -> None:
+                 load_model: bool = True, worker_log: Path | None = None) -> None:
         try:
             import distributed
         except ImportError as exc:
@@ -172,9 +177,10 @@ class DaskEngine:
             if address:
                 self._client = distributed.Client(address, timeout="10s")
             else:
-                self._cluster = distributed.LocalCluster(
-                    n_workers=workers, threads_per_worker=1, processes=True,
-                    dashboard_address=None, silence_logs=logging.ERROR)
+                with _stderr_to(worker_log):
+                    self._cluster = distributed.LocalCluster(
+                        n_workers=workers, threads_per_worker=1, processes=True,
+                        dashboard_address=None, silence_logs=logging.ERROR)
                 self._client = distributed.Client(self._cluster)
         except (OSError, TimeoutError) as exc:
             if self._cluster is not None:
@@ -192,10 +198,6 @@ class DaskEngine:
 
     def __enter__(self) -> DaskEngine:
         return self
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def submit(self, task: Task) -> None:
         """Queue a task (a unique key, so that a rerun never reuses an old result)."""
@@ -217,6 +219,14 @@ class DaskEngine:
             except Exception as exc:
                 yield TaskResult(task.key, False, f"internal error: {type(exc).__name__}: {exc}")
 
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if kind is not None:
+            # Interrupted mid-call, Dask logs its own cancelled callbacks: nothing for the user.
+            for name in ("distributed", "tornado"):
+                logging.getLogger(name).setLevel(logging.CRITICAL)
+        self.close()
+
     def close(self) -> None:
         """Cancel what is left and let go of the cluster (a local one is shut down)."""
         try:
@@ -228,10 +238,29 @@ class DaskEngine:
                 self._cluster.close()
 
 
+@contextlib.contextmanager
+def _stderr_to(path: Path | None) -> Iterator[None]:
+    """Point file descriptor 2 at ``path`` meanwhile, so that processes started now inherit it."""
+    if path is None:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(path, "ab") as log:
+            os.dup2(log.fileno(), 2)
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def open_engine(kind: str, *, workers: int | None, address: str | None, model: str | None,
-                load_model: bool = True) -> LocalEngine | DaskEngine:
+                load_model: bool = True,
+                worker_log: Path | None = None) -> LocalEngine | DaskEngine:
     """The engine named on the command line (``local`` or ``dask``)."""
     n = workers or os.cpu_count() or 1
     if kind == "dask":
-        return DaskEngine(address, n, model, load_model=load_model)
+        return DaskEngine(address, n, model, load_model=load_model, worker_log=worker_log)
     return LocalEngine(n, model, load_model=load_model)

@@ -25,6 +25,9 @@ from espace_live.batch.state import BatchState
 from espace_live.batch.work import Task, TaskResult
 from espace_live.errors import EspaceError, OutputError
 
+#: A local Dask cluster's worker processes write their stderr here, in the output folder.
+WORKER_LOG = ".dask-workers.log"
+
 
 class Reporter(Protocol):
     """What the batch tells as it goes (the command's progress bar, or nothing)."""
@@ -171,7 +174,8 @@ def run_batch(
         return summary
     try:
         with open_engine(engine, workers=workers, address=address, model=options.model,
-                         load_model=not options.passthrough) as eng:
+                         load_model=not options.passthrough,
+                         worker_log=out / WORKER_LOG) as eng:
             summary.workers = eng.workers
             for task in tasks:
                 eng.submit(task)
@@ -191,6 +195,9 @@ def run_batch(
     finally:
         for job in jobs.values():
             _clean(job)
+        log = out / WORKER_LOG
+        if log.exists() and log.stat().st_size == 0:
+            log.unlink()
         summary.elapsed = time.perf_counter() - t_start
     return summary
 
