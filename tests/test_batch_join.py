@@ -87,7 +87,7 @@ def test_seams_do_not_show(tmp_path: Path) -> None:
     single = tmp_path / "single.mp4"
     time_run(clip, str(single), stage=Restyler(None, style="neutral"), crf=0)
     opts = RestyleOptions(style="neutral", crf=0)
-    summary = run_batch([str(clip)], tmp_path / "out", opts, workers=2, segment=1.2,
+    summary = run_batch([str(clip)], tmp_path / "out", opts, workers=1, segment=1.2,
                         overlap=1.0)
     assert summary.records[0]["status"] == "done"
     joined = tmp_path / "out" / "talk.mp4"

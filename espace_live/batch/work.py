@@ -14,6 +14,7 @@ every engine reports them alike.
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -161,22 +162,21 @@ def segment_frames(path: str, segment: Segment, *, extra: int) -> Iterator[Frame
         vs = container.streams.video[0]
         vs.thread_type = "AUTO"
         tb = as_fraction(vs.time_base)
-        warm = segment.warm
-        if warm is not None:
-            container.seek(warm, stream=vs, backward=True, any_frame=False)
+        frames = _decoded(container, vs)
+        if segment.warm is not None:
+            container.seek(segment.warm, stream=vs, backward=True, any_frame=False)
+            frames = _decoded(container, vs)
+            first = next(frames, None)
+            if first is not None and first.pts is not None and first.pts > segment.warm:
+                container.seek(vs.start_time or 0, stream=vs, backward=True)
+                frames = _decoded(container, vs)
+            elif first is not None:
+                frames = itertools.chain([first], frames)
         after = 0
-        first = True
-        index = 0
-        for vframe in _decoded(container, vs):
+        for index, vframe in enumerate(frames):
             if vframe.pts is None:
                 raise InputError(f"{path} has frames without timestamps: cannot cut it")
-            if first:
-                first = False
-                if warm is not None and vframe.pts > warm:
-                    container.seek(vs.start_time or 0, stream=vs, backward=True)
-                    yield from _from_start(container, vs, tb, segment, extra)
-                    return
-            if warm is not None and vframe.pts < warm:
+            if segment.warm is not None and vframe.pts < segment.warm:
                 continue
             if segment.end is not None and vframe.pts >= segment.end:
                 after += 1
@@ -184,21 +184,6 @@ def segment_frames(path: str, segment: Segment, *, extra: int) -> Iterator[Frame
                     return
             yield Frame(vframe.to_ndarray(format="rgb24"), int(vframe.pts), tb, index,
                         time.perf_counter())
-            index += 1
-
-
-def _from_start(container: Any, vs: Any, tb: Any, segment: Segment,
-                extra: int) -> Iterator[Frame]:
-    after = 0
-    for index, vframe in enumerate(_decoded(container, vs)):
-        if segment.warm is not None and vframe.pts < segment.warm:
-            continue
-        if segment.end is not None and vframe.pts >= segment.end:
-            after += 1
-            if after > extra:
-                return
-        yield Frame(vframe.to_ndarray(format="rgb24"), int(vframe.pts), tb, index,
-                    time.perf_counter())
 
 
 def _decoded(container: Any, vs: Any) -> Iterator[Any]:
