@@ -43,7 +43,7 @@ class RestyleOptions:
     style: str = "neutral"
     source_style: str = "auto"
     strength: float = 1.0
-    texture_strength: float = 0.5
+    texture_strength: float = 1.0
     lookahead: int | None = None
     absolute: bool = False
     passthrough: bool = False
