@@ -114,3 +114,26 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(
     assert res.returncode == 0, res.stderr.decode()
     files = json.loads(state.read_text())["files"]
     assert sorted(r["status"] for r in files.values()) == ["done"] * 4
+
+
+def test_a_full_disk_fails_its_files_with_one_line_each(tmp_path: Path,
+                                                        cli_env: dict[str, str]) -> None:
+    import resource
+
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        write_test_clip(tmp_path / "in" / f"big{i}.mp4", size=(160, 120), fps=10, frames=30)
+    out = tmp_path / "out"
+
+    def small_files() -> None:  # as a full disk does: writes past 8 KiB fail (EFBIG)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
+
+    res = subprocess.run([sys.executable, "-m", "espace_live", "batch", str(tmp_path / "in"),
+                          "-o", str(out), "--passthrough", "--workers", "1"],
+                         env=cli_env, capture_output=True, timeout=120, check=False,
+                         preexec_fn=small_files)
+    assert res.returncode == 1, res.stderr.decode()
+    files = json.loads((out / "batch.json").read_text())["files"]
+    assert [r["status"] for r in files.values()] == ["failed", "failed"]
+    assert all("File too large" in r["reason"] for r in files.values()), files
+    assert not list(out.glob(".*.part*")) and not list(out.glob("big*"))
