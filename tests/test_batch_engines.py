@@ -137,3 +137,19 @@ def test_a_full_disk_fails_its_files_with_one_line_each(tmp_path: Path,
     assert [r["status"] for r in files.values()] == ["failed", "failed"]
     assert all("File too large" in r["reason"] for r in files.values()), files
     assert not list(out.glob(".*.part*")) and not list(out.glob("big*"))
+
+
+def test_a_file_whose_worker_always_dies_fails_after_three_attempts(
+    library: Path, tmp_path: Path, cli_env: dict[str, str]
+) -> None:
+    markers = [tmp_path / f"die{i}" for i in range(4)]
+    for m in markers:
+        m.write_text("")
+    env = {**cli_env, "ESPACE_BATCH_DIE_ONCE": os.pathsep.join(map(str, markers))}
+    out = tmp_path / "out"
+    res = run_cli(["batch", str(library / "clip0.mp4"), "-o", str(out), "--passthrough",
+                   "--workers", "1"], env=env)
+    assert res.returncode == 1, res.stderr.decode()
+    assert sum(m.exists() for m in markers) == 1  # three deaths, then no fourth attempt
+    rec = next(iter(json.loads((out / "batch.json").read_text())["files"].values()))
+    assert rec["status"] == "failed" and rec["reason"] == "a worker died on it 3 times"

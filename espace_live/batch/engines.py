@@ -87,33 +87,31 @@ class LocalEngine:
         """Results as tasks finish, until every submitted task has one."""
         while self._futures:
             done, _ = wait(list(self._futures), return_when=FIRST_COMPLETED)
-            broken = False
+            broken: list[Task] = []
             for fut in done:
-                task = self._futures.pop(fut)
-                try:
-                    yield fut.result()
-                except BrokenProcessPool:
-                    broken = True
-                    yield from self._retry(task)
+                yield from self._collect(fut, broken)
             if broken:
-                # Every other task of the broken pool fails the same way; collect them now.
+                # Every other task of the broken pool ends the same way (or finished just
+                # before): collect them all, then resubmit to a fresh pool.
                 for fut in list(self._futures):
-                    task = self._futures.pop(fut)
-                    try:
-                        yield fut.result()
-                    except BrokenProcessPool:
-                        yield from self._retry(task)
-                    except Exception as exc:
-                        yield TaskResult(task.key, False, f"internal error: {exc}")
+                    yield from self._collect(fut, broken)
+                if self._pool is not None:
+                    self._pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = None
+                for task in broken:
+                    if self._attempts.get(task.key, 0) >= MAX_ATTEMPTS:
+                        yield _lost(task, self._attempts[task.key])
+                    else:
+                        self.submit(task)
 
-    def _retry(self, task: Task) -> Iterator[TaskResult]:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-        if self._attempts.get(task.key, 0) >= MAX_ATTEMPTS:
-            yield _lost(task, self._attempts[task.key])
-        else:
-            self.submit(task)
+    def _collect(self, fut: Future[TaskResult], broken: list[Task]) -> Iterator[TaskResult]:
+        task = self._futures.pop(fut)
+        try:
+            yield fut.result()
+        except BrokenProcessPool:
+            broken.append(task)
+        except Exception as exc:  # a result that would not unpickle, say
+            yield TaskResult(task.key, False, f"internal error: {type(exc).__name__}: {exc}")
 
     def close(self, *, cancel: bool = False) -> None:
         """Stop the pool; ``cancel`` ends running tasks at once (Ctrl-C)."""

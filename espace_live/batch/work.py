@@ -37,6 +37,7 @@ from espace_live.media.source import open_source
 
 #: A test seam: when this environment variable names a file that exists, the first worker to
 #: remove it exits at once (``os._exit``) a few frames into its task, as a killed worker would.
+#: Several files (separated by ``os.pathsep``) kill as many workers, one each.
 DIE_ONCE_ENV = "ESPACE_BATCH_DIE_ONCE"
 _DIE_AFTER_FRAMES = 5
 
@@ -140,12 +141,13 @@ class _Window:
         return kept
 
 
-def _die_once(marker: str) -> None:
-    try:
-        os.remove(marker)
-    except OSError:
-        return  # another worker took it, or there is none
-    os._exit(70)
+def _die_once(markers: str) -> None:
+    for marker in markers.split(os.pathsep):
+        try:
+            os.remove(marker)
+        except OSError:
+            continue  # another worker took it, or there is none
+        os._exit(70)
 
 
 def segment_frames(path: str, segment: Segment, *, extra: int) -> Iterator[Frame]:
