@@ -109,8 +109,9 @@ class _Job:
     results: dict[str, TaskResult] = field(default_factory=dict)
 
 
-def _temp(out_dir: Path, stem: str, ext: str, tag: str) -> Path:
-    return out_dir / f".{stem}.{tag}.part{ext}"
+def _temp(out_dir: Path, stem: str, ext: str, tag: str | None = None) -> Path:
+    """``.<stem>.part<ext>`` (a whole output), or ``.<stem>.<tag>.part<ext>`` (a segment)."""
+    return out_dir / (f".{stem}.part{ext}" if tag is None else f".{stem}.{tag}.part{ext}")
 
 
 def run_batch(
@@ -242,7 +243,7 @@ def _plan(files: list[Path], out: Path, options: plan.RestyleOptions, opts_rec: 
         segs = plan.plan_segments(info, segment=segment, overlap=overlap, fmt=fmt)
         tasks = []
         for seg in segs:
-            tag = "part" if len(segs) == 1 else f"seg{seg.index:04d}"
+            tag = None if len(segs) == 1 else f"seg{seg.index:04d}"
             tasks.append(Task(f"{key}#{seg.index}", key, str(path), str(_temp(out, path.stem,
                               ext, tag)), fmt, options, seg,
                               info.frames_between(seg.start, seg.end)))
@@ -284,7 +285,7 @@ def _finish(job: _Job, state: BatchState, summary: Summary, report: Reporter) ->
             frames = results[0].frames
             os.replace(job.tasks[0].output, job.output)
         else:
-            joined = _temp(job.output.parent, job.input.stem, job.output.suffix, "part")
+            joined = _temp(job.output.parent, job.input.stem, job.output.suffix)
             parts = []
             for task, res in zip(job.tasks, results, strict=True):
                 if res.first_time is None:
@@ -306,6 +307,6 @@ def _finish(job: _Job, state: BatchState, summary: Summary, report: Reporter) ->
 
 def _clean(job: _Job) -> None:
     paths = [Path(t.output) for t in job.tasks]
-    paths.append(_temp(job.output.parent, job.input.stem, job.output.suffix, "part"))
+    paths.append(_temp(job.output.parent, job.input.stem, job.output.suffix))
     for p in paths:
         p.unlink(missing_ok=True)
