@@ -156,6 +156,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="decode and re-encode with the filter skipped: the speed baseline",
     )
+    p.add_argument(
+        "--control",
+        metavar="[HOST:]PORT",
+        help="serve a live control page and JSON API (style, strength, bypass, preview) on "
+        "HOST:PORT (host default 127.0.0.1; any other host needs the token printed at "
+        "start-up); with a terminal on stdin, keys 1-9, +/-, space and q do the same",
+    )
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 

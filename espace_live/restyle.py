@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.autostyle import StyleEstimator, parse_mix
+from espace_live.control.state import Control, Mix
 from espace_live.errors import UsageError
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
@@ -168,7 +169,10 @@ class Restyler:
     last_fit : Fit or None
         The fit of the frame pushed last (None: no restylable face), for diagnostics.
 
-    Not thread-safe: one Restyler per stream.
+    Not thread-safe: one Restyler per stream. The exception is the live settings
+    (:meth:`set_style`, :meth:`set_source_style`, :meth:`set_strength`, :meth:`bypass`): one
+    controller thread may call them beside the stream's thread; :meth:`push` takes a change
+    between frames and blends it in over ``control.BLEND_FRAMES`` frames.
     """
 
     def __init__(
@@ -248,6 +252,33 @@ class Restyler:
         self._last_dy = np.zeros(m.K, np.float32)
         self._last_dy_for = -1
         self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
+        self.control = Control(self.styles, target=self.target, source=self.source,
+                               strength=self.strength)
+
+    # -- live settings (one controller thread beside the stream's) -----------------------------
+
+    def set_style(self, mix: Mix) -> None:
+        """Change the target style or mix; it blends in from the next frame out."""
+        self.control.update(style=mix)
+
+    def set_source_style(self, mix: Mix) -> None:
+        """Change the input's style or mix, or ``"auto"``."""
+        self.control.update(source=mix)
+
+    def set_strength(self, x: float) -> None:
+        """Change the strength (0..4)."""
+        self.control.update(strength=x)
+
+    def bypass(self, on: bool = True) -> None:
+        """Fade the effect out (``on``) or back in; once out, the input frames come out."""
+        self.control.update(bypass=on)
+
+    def _take_control(self) -> None:
+        # Between frames: the blended settings for the frame emitted next.
+        c = self.control
+        c.step()
+        self.target, self.strength, self.auto = c.target, c.strength, c.needs_estimate
+        self._identity = False  # keep tracking while the output is the input: ready to change
 
     # -- the public API ------------------------------------------------------------------------
 
@@ -262,6 +293,8 @@ class Restyler:
             instead of tracking; the face is taken to be this person, with no fade-in.
         """
         self.stats.frames += 1
+        if self.control.touched:
+            self._take_control()
         if self._identity:
             return [frame]
         t0 = time.perf_counter()
@@ -308,7 +341,7 @@ class Restyler:
         not wait for it with its first frames queued, so ``espace-live run`` calls this before
         opening the input. Idempotent; nothing to do when the Restyler returns its input.
         """
-        if not self._identity:
+        if not self._identity or self.control.touched:
             self._ensure_tracking()
 
     # -- tracking ------------------------------------------------------------------------------
@@ -473,9 +506,11 @@ class Restyler:
             source = self._estimator.weights(style)
             self.stats.source_style = self.styles[style]
         else:
-            assert self.source is not None
-            source = self.source
-        if np.allclose(source, self.target) and not self.absolute:
+            source = self.source  # type: ignore[assignment]  # given when not auto
+        if self.control.touched:
+            source = self.control.source(source)
+        assert source is not None
+        if (np.allclose(source, self.target) and not self.absolute) or self.strength == 0:
             self.stats.restyle_s.append(time.perf_counter() - t0)
             return entry.frame
         y = entry.y
@@ -503,7 +538,7 @@ class Restyler:
         then smoothed with the previous frame's Δy (both only across consecutive restyled
         frames with the same source)."""
         dy = delta[slot] * np.float32(self.strength)
-        same = np.array_equal(self._ahead_source, source)
+        same = np.array_equal(self._ahead_source, source) and self.control.steady
         if self._ahead_for == self._emitted and same:
             w = np.float32(PREVIOUS_BUNDLE_WEIGHT)
             dy = dy * (1 - w) + self._ahead * (w * np.float32(self.strength))

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import threading
+from typing import Any
 
 from espace_live import pipeline
 from espace_live.commands.progress import Progress
@@ -28,7 +31,14 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("no input: give a file, or pipe video into stdin (see espace-live --help)")
     if args.output == "-" and (sys.stdout is None or sys.stdout.isatty()):
         raise UsageError("refusing to write video to a terminal: give -o FILE, or pipe stdout")
-    stage = None
+    address = getattr(args, "control", None)
+    if address is not None and args.passthrough:
+        raise UsageError("--control needs the restyler: it cannot go with --passthrough")
+    if address is not None:
+        from espace_live.control.api import parse_address
+
+        parse_address(address)  # a bad address is a usage error before the model loads
+    stage: Any = None
     if not args.passthrough:
         from espace_live.restyle import Restyler
 
@@ -36,10 +46,46 @@ def main(args: argparse.Namespace) -> int:
                          strength=args.strength, lookahead=args.lookahead,
                          texture_strength=args.texture_strength,
                          absolute=args.absolute, warn=_notice)
+        if address is not None:
+            stage.control.attach()  # keep tracking while the output is the input
         stage.prepare()  # before the input opens: a camera's first frames must not wait
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
     timeout = args.timeout or STALL_TIMEOUT.get(in_kind)
+    stop = threading.Event()
+    with contextlib.ExitStack() as live_control:
+        keys = None
+        if address is not None:
+            stage, keys = _start_control(live_control, stage, address, args.input, stop)
+        status = _run(args, stage, drop, timeout, live, stop)
+        if keys is not None and keys.quit and status == 130:
+            _notice("finished (q)")
+            status = 0
+    return status
+
+
+def _start_control(stack: contextlib.ExitStack, restyler: Any, address: str, input_spec: str,
+                   stop: threading.Event) -> tuple[Any, Any]:
+    """The control server (and the terminal keys) of ``--control``, closed by ``stack``."""
+    from espace_live.control.api import parse_address
+    from espace_live.control.keys import KeyControl
+    from espace_live.control.server import ControlServer
+    from espace_live.control.stage import LiveStage
+
+    host, port = parse_address(address)
+    stage = LiveStage(restyler)
+    server = stack.enter_context(ControlServer(
+        restyler.control, stage.slot, host=host, port=port, figures=stage.figures,
+        source_style=lambda: restyler.stats.source_style))
+    _notice(f"control page at {server.url}")
+    keys = None
+    if input_spec != "-" and sys.stdin is not None and sys.stdin.isatty():
+        keys = stack.enter_context(KeyControl(restyler.control, on_quit=stop.set))
+    return stage, keys
+
+
+def _run(args: argparse.Namespace, stage: Any, drop: pipeline.DropPolicy, timeout: float | None,
+         live: bool, stop: threading.Event) -> int:
     with open_source(args.input, fps=args.fps) as src:
         sink = open_sink(
             args.output,
@@ -53,9 +99,15 @@ def main(args: argparse.Namespace) -> int:
             rotation=src.video.rotation,
         )
         progress = Progress(total=src.video.frames, live=live)
+
+        def on_progress(stats: pipeline.PipelineStats) -> None:
+            progress(stats)
+            if hasattr(stage, "dropped"):
+                stage.dropped = stats.dropped
+
         try:
-            stats = pipeline.run(src, sink, stage=stage, drop=drop, on_progress=progress,
-                                 stall_timeout=timeout)
+            stats = pipeline.run(src, sink, stage=stage, drop=drop, on_progress=on_progress,
+                                 stall_timeout=timeout, stop=stop)
         finally:
             progress.finish()
     if stats.dropped:
