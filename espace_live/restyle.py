@@ -538,7 +538,7 @@ class Restyler:
         then smoothed with the previous frame's Δy (both only across consecutive restyled
         frames with the same source)."""
         dy = delta[slot] * np.float32(self.strength)
-        same = np.array_equal(self._ahead_source, source) and self.control.steady
+        same = np.array_equal(self._ahead_source, source)
         if self._ahead_for == self._emitted and same:
             w = np.float32(PREVIOUS_BUNDLE_WEIGHT)
             dy = dy * (1 - w) + self._ahead * (w * np.float32(self.strength))

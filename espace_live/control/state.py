@@ -9,7 +9,8 @@ the other for longer than a few attribute assignments.
 Every quantity blends linearly from where it is to its new value over :data:`BLEND_FRAMES`
 frames: the target mix and the source mix (weights, so Δy blends linearly with them), the
 strength, and an "effect" factor that bypass takes to 0. The frame after a change is already
-a quarter of the way; the fourth reaches it.
+a third of the way and the third reaches it; the Restyler's own temporal smoothing of Δy (a lag
+of under half a frame) settles by the fifth.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from espace_live.autostyle import parse_mix
 from espace_live.errors import UsageError
 
 #: Frames over which a change blends in (DESIGN §3.7: at most 5, no jump).
-BLEND_FRAMES = 4
+BLEND_FRAMES = 3
 #: The strength's range, as the command line's ``--strength``.
 MAX_STRENGTH = 4.0
 
@@ -241,11 +242,6 @@ class Control:
         s = self._source
         self.needs_estimate = s.end is None or (s.moving and s.start is None)
         self.frames += 1
-
-    @property
-    def steady(self) -> bool:
-        """No change of mix is blending in (the restyler's temporal smoothing may run)."""
-        return not (self._target.moving or self._source.moving)
 
     @property
     def bypassed(self) -> bool:
