@@ -57,10 +57,7 @@ def main(args: argparse.Namespace) -> int:
         keys = None
         if address is not None:
             stage, keys = _start_control(live_control, stage, address, args.input, stop)
-        status = _run(args, stage, drop, timeout, live, stop)
-        if keys is not None and keys.quit and status == 130:
-            _notice("finished (q)")
-            status = 0
+        status = _run(args, stage, drop, timeout, live, stop, keys)
     return status
 
 
@@ -85,7 +82,7 @@ def _start_control(stack: contextlib.ExitStack, restyler: Any, address: str, inp
 
 
 def _run(args: argparse.Namespace, stage: Any, drop: pipeline.DropPolicy, timeout: float | None,
-         live: bool, stop: threading.Event) -> int:
+         live: bool, stop: threading.Event, keys: Any = None) -> int:
     with open_source(args.input, fps=args.fps) as src:
         sink = open_sink(
             args.output,
@@ -115,6 +112,9 @@ def _run(args: argparse.Namespace, stage: Any, drop: pipeline.DropPolicy, timeou
             f"dropped {stats.dropped} of {stats.frames_in + stats.dropped} frames "
             "(the filter fell behind the live source)"
         )
+    if stats.interrupted and keys is not None and keys.quit:
+        _notice(f"finished (q): {stats.frames_out} frames written and the output finalised")
+        return 0
     if stats.interrupted:
         _notice(f"interrupted: {stats.frames_out} frames written and the output finalised")
         return 130
