@@ -1,0 +1,132 @@
+"""Benchmark ``control``: what ``run --control`` costs the filter (issue 18's acceptance figure).
+
+A looped synthetic-actor clip at 640×480, paced at 1× (30 fps, as a camera delivers), through
+the restyler into the null sink: once plain, and once with the control server beside it and one
+client watching ``/stream.mjpg`` (a socket reading the MJPEG stream as fast as it comes, in
+another thread, as a browser tab would). The filter's time per frame (the stage's ``push``) is
+compared, p50 and p99, in alternating runs; the figure is the median over runs. The limit is
+p99 within 0.5 ms of the plain run's.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from espace_live.bench.registry import Budget, register
+from espace_live.bench.timing import scratch_dir
+
+FRAMES = {"quick": 90, "full": 450, "long": 900}
+RUNS = {"quick": 1, "full": 5, "long": 9}
+
+
+class _Watcher:
+    """One MJPEG client in a thread: reads ``/stream.mjpg`` until stopped, counting frames."""
+
+    def __init__(self, port: int) -> None:
+        self.frames = 0
+        self.bytes = 0
+        self._stop = threading.Event()
+        self._sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        self._sock.sendall(b"GET /stream.mjpg HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        tail = b""
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(1 << 16)
+            except OSError:
+                return
+            if not data:
+                return
+            self.bytes += len(data)
+            chunk = tail + data
+            self.frames += chunk.count(b"--espaceframe")
+            tail = chunk[-16:]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._sock.close()
+        self._thread.join(timeout=2)
+
+
+def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
+    """Restyle ``frames`` paced frames; with ``control``, serve and watch the stream."""
+    from espace_live import pipeline
+    from espace_live.bench.bench_long import LoopSource
+    from espace_live.media.camera import PacedSource
+    from espace_live.media.sink import NullSink
+    from espace_live.restyle import Restyler
+
+    restyler = Restyler(None, style="neutral", source_style="happy", warn=lambda _m: None)
+    src = PacedSource(LoopSource(clip, frames=frames))
+    if not control:
+        restyler.prepare()
+        stats = pipeline.run(src, NullSink(), stage=restyler, drop="oldest")
+        extra: dict[str, Any] = {}
+    else:
+        from espace_live.control.server import ControlServer
+        from espace_live.control.stage import LiveStage
+
+        restyler.control.attach()
+        restyler.prepare()
+        stage = LiveStage(restyler)
+        with ControlServer(restyler.control, stage.slot, figures=stage.figures) as server:
+            watcher = _Watcher(server.port)
+            try:
+                stats = pipeline.run(src, NullSink(), stage=stage, drop="oldest")
+            finally:
+                watcher.close()
+        extra = {"client_frames": watcher.frames, "jpegs_encoded": stage.slot.encoded,
+                 "client_mib": round(watcher.bytes / 2**20, 1)}
+    stage_ms = np.asarray(stats.stage_s)[15:] * 1000  # past the first half second
+    return {"frames": stats.frames_out, "dropped": stats.dropped,
+            "p50_ms": float(np.median(stage_ms)), "p99_ms": float(np.percentile(stage_ms, 99)),
+            **extra}
+
+
+def _render(result: dict[str, Any]) -> str:
+    p, c = result["plain"], result["control"]
+    return "\n".join([
+        f"A looped synthetic clip at 640×480 paced at 30 fps, {result['frames']} frames per run, "
+        f"{result['runs']} alternating run(s) of each (medians); the filter's time per frame.",
+        "",
+        "| run | filter p50 | filter p99 | dropped | client frames | JPEGs encoded |",
+        "|---|---|---|---|---|---|",
+        f"| plain | {p['p50_ms']:.2f} ms | {p['p99_ms']:.2f} ms | {p['dropped']} | | |",
+        f"| `--control`, one client on `/stream.mjpg` | {c['p50_ms']:.2f} ms | "
+        f"{c['p99_ms']:.2f} ms | {c['dropped']} | {c['client_frames']} | "
+        f"{c['jpegs_encoded']} |",
+        "",
+        f"p99 difference: {result['p99_delta_ms']:+.2f} ms (limit: within 0.5 ms).",
+    ])
+
+
+@register("control", summary="the filter's p50/p99 at 640x480 with and without --control "
+          "while one client watches /stream.mjpg", render=_render)
+def bench_control(budget: Budget) -> dict[str, Any]:
+    from espace_live.bench.bench_pipeline import make_clip
+
+    frames, runs = FRAMES[budget], RUNS[budget]
+    with scratch_dir() as name:
+        clip = make_clip(Path(name) / "loop.mp4", size=(640, 480), quick=budget == "quick")
+        one_run(clip, frames=30, control=True)  # warm-up: kernels loaded, first sessions made
+        plain, ctl = [], []
+        for _ in range(runs):
+            plain.append(one_run(clip, frames=frames, control=False))
+            ctl.append(one_run(clip, frames=frames, control=True))
+
+    def med(rows: list[dict[str, Any]]) -> dict[str, Any]:
+        return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+
+    p, c = med(plain), med(ctl)
+    return {"budget": budget, "frames": frames, "runs": runs, "plain": p, "control": c,
+            "p99_delta_ms": c["p99_ms"] - p["p99_ms"],
+            "runs_p99_ms": {"plain": [r["p99_ms"] for r in plain],
+                            "control": [r["p99_ms"] for r in ctl]}}
