@@ -93,6 +93,16 @@ def test_bypass_gives_the_input_frames_and_comes_back(live: LiveRun) -> None:
     assert (state["bypass"], state["strength"], state["style"]) == (False, 0.5, "angry")
 
 
+def test_the_source_can_be_left_to_auto(live: LiveRun) -> None:
+    n = live.post({"from": "auto"})
+    live.wait_frames(n + 20)
+    state = live.state()
+    assert state["from"] == "auto" and state["source_style"] == "happy"  # the clip is happy
+    n = live.post({"from": {"happy": 1}})
+    live.wait_frames(n + 2)
+    assert live.state()["from"] == "happy"
+
+
 def _malformed() -> list[tuple[str, str, Any, dict[str, str]]]:
     js = {"Content-Type": "application/json"}
     return [
@@ -119,6 +129,7 @@ def _malformed() -> list[tuple[str, str, Any, dict[str, str]]]:
         ("GET", "/style.css/../../pyproject.toml", None, {}),          # through an asset
         ("GET", "/admin", None, {}),                                   # unknown path
         ("DELETE", "/state", None, {}),                                # method
+        ("GET", "/state", None, {"Host": "evil.example:80"}),          # DNS rebinding
     ]
 
 

@@ -235,8 +235,7 @@ class ControlServer:
         if self.loopback:
             # Bound to this machine: a page elsewhere must not reach us through a name that
             # resolves here (DNS rebinding), so the Host header must name loopback too.
-            host = (request.host or "").rsplit(":", 1)[0].strip("[]")
-            if not is_loopback(host):
+            if not is_loopback(_host_name(request.host or "")):
                 return self._text(403, "this control page answers only on loopback addresses")
             return None
         given = request.query.get("token") or request.headers.get(TOKEN_HEADER, "")
@@ -299,3 +298,10 @@ class ControlServer:
         except (ConnectionError, asyncio.CancelledError):
             pass  # the client went away: nothing to clean up but this loop
         return response
+
+
+def _host_name(header: str) -> str:
+    """The name in a Host header: ``[::1]:8080`` → ``::1``, ``localhost:8080`` → ``localhost``."""
+    if header.startswith("["):
+        return header[1:].partition("]")[0]
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header

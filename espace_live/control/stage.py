@@ -59,7 +59,10 @@ class LiveStage:
 
     def figures(self) -> dict[str, float]:
         """Live figures for ``GET /state`` (read from the server's thread: plain numbers)."""
-        times = list(self._times)
+        try:
+            times = list(self._times)
+        except RuntimeError:  # appended to while copied: the next poll will do
+            times = []
         now = time.perf_counter()
         recent = [t for t in times if now - t <= FPS_WINDOW]
         fps = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and \
