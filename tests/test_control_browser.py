@@ -41,6 +41,7 @@ def _until(cond: Any, timeout: float = 15.0) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_the_page_drives_the_restyler(test_clip: Path, tmp_path: Path) -> None:
     images = list(decode_frames(test_clip))
     with LiveRun(images, load_model(None), style="happy", source="happy") as live, \

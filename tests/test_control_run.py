@@ -41,6 +41,7 @@ def test_bad_control_uses_are_usage_errors(test_clip: Path, tmp_path: Path,
         assert proc.stderr.decode().count("\n") == 1
 
 
+@pytest.mark.slow
 def test_keys_from_a_terminal_on_stdin(test_clip: Path, tmp_path: Path,
                                        cli_env: dict[str, str]) -> None:
     master, slave = pty.openpty()

@@ -197,6 +197,12 @@ def test_at_most_8_clients_at_once(live: LiveRun) -> None:
 def test_preview_and_page(live: LiveRun) -> None:
     status, jpeg = live.request("GET", "/preview.jpg")
     assert status == 200 and jpeg[:2] == b"\xff\xd8"
+    # Polled as fast as a client can: at most 10 encodes a second (the stream runs at 25).
+    encoded, t0 = live.stage.slot.encoded, time.perf_counter()
+    for _ in range(40):
+        assert live.request("GET", "/preview.jpg")[0] == 200
+    took = time.perf_counter() - t0
+    assert live.stage.slot.encoded - encoded <= 10 * took + 1
     for path, marker in (("/", b"id=\"styles\""), ("/view", b"stream.mjpg"),
                          ("/app.js", b"preview.jpg"), ("/style.css", b".styles")):
         status, body = live.request("GET", path)
