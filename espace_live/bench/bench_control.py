@@ -5,13 +5,16 @@ the restyler into the null sink: once plain, and once with the control server be
 client watching ``/stream.mjpg`` (a socket reading the MJPEG stream as fast as it comes, in
 another thread, as a browser tab would). The filter's time per frame (the stage's ``push``) is
 compared, p50 and p99, in alternating runs; the figure is the median over runs. The limit is
-p99 within 0.5 ms of the plain run's.
+p99 within 0.5 ms of the plain run's. On a machine shared with other work, runs a minute apart
+see different loads; so one more run keeps the server up throughout and has the client watch in
+every other second, comparing the frames watched with those not, under the same load.
 """
 
 from __future__ import annotations
 
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +57,75 @@ class _Watcher:
         self._stop.set()
         self._sock.close()
         self._thread.join(timeout=2)
+
+
+class _Timed:
+    """A stage that records when each push started and how long it took."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.rows: list[tuple[float, float]] = []
+
+    def push(self, frame: Any) -> list[Any]:
+        t0 = time.perf_counter()
+        out: list[Any] = self.inner.push(frame)
+        self.rows.append((t0, time.perf_counter() - t0))
+        return out
+
+    def flush(self) -> list[Any]:
+        out: list[Any] = self.inner.flush()
+        return out
+
+
+def interleaved_run(clip: Path, *, frames: int, window: float = 1.0) -> dict[str, Any]:
+    """One paced run with the control server, a client watching ``/stream.mjpg`` in every other
+    ``window`` seconds: the filter's p50/p99 watched and not, under the same machine load."""
+    from espace_live import pipeline
+    from espace_live.bench.bench_long import LoopSource
+    from espace_live.control.server import ControlServer
+    from espace_live.control.stage import LiveStage
+    from espace_live.media.camera import PacedSource
+    from espace_live.media.sink import NullSink
+    from espace_live.restyle import Restyler
+
+    restyler = Restyler(None, style="neutral", source_style="happy", warn=lambda _m: None)
+    restyler.control.attach()
+    restyler.prepare()
+    live = LiveStage(restyler)
+    stage = _Timed(live)
+    watched: list[tuple[float, float]] = []
+    done = threading.Event()
+    with ControlServer(restyler.control, live.slot, figures=live.figures) as server:
+
+        def toggle() -> None:
+            while not done.wait(window):
+                w = _Watcher(server.port)
+                t_on = time.perf_counter()
+                done.wait(window)
+                w.close()
+                watched.append((t_on, time.perf_counter()))
+
+        toggler = threading.Thread(target=toggle, daemon=True)
+        toggler.start()
+        try:
+            pipeline.run(PacedSource(LoopSource(clip, frames=frames)), NullSink(), stage=stage,
+                         drop="oldest")
+        finally:
+            done.set()
+            toggler.join(timeout=5)
+    rows = stage.rows[15:]
+    on = np.array([any(a <= t < b for a, b in watched) for t, _ in rows])
+    ms = np.array([dt for _, dt in rows]) * 1000
+    # Frames within 50 ms of a connect or a close belong to neither side.
+    edge = np.array([any(abs(t - x) < 0.05 for ab in watched for x in ab) for t, _ in rows])
+
+    def fig(sel: np.ndarray) -> dict[str, float]:
+        return {"frames": int(sel.sum()), "p50_ms": float(np.median(ms[sel])),
+                "p99_ms": float(np.percentile(ms[sel], 99))}
+
+    w, u = fig(on & ~edge), fig(~on & ~edge)
+    return {"watched": w, "unwatched": u, "p99_delta_ms": w["p99_ms"] - u["p99_ms"],
+            "encoded": live.slot.encoded}
 
 
 def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
@@ -105,6 +177,16 @@ def _render(result: dict[str, Any]) -> str:
         f"{c['jpegs_encoded']} |",
         "",
         f"p99 difference: {result['p99_delta_ms']:+.2f} ms (limit: within 0.5 ms).",
+        "",
+        "The same under one load: one run with the server, a client watching in every other "
+        "second.",
+        "",
+        "| frames | filter p50 | filter p99 |",
+        "|---|---|---|",
+        *(f"| {k} ({v['frames']}) | {v['p50_ms']:.2f} ms | {v['p99_ms']:.2f} ms |"
+          for k, v in ((k, result["interleaved"][k]) for k in ("unwatched", "watched"))),
+        "",
+        f"p99 difference: {result['interleaved']['p99_delta_ms']:+.2f} ms.",
     ])
 
 
@@ -121,12 +203,14 @@ def bench_control(budget: Budget) -> dict[str, Any]:
         for _ in range(runs):
             plain.append(one_run(clip, frames=frames, control=False))
             ctl.append(one_run(clip, frames=frames, control=True))
+        inter = interleaved_run(clip, frames=frames * runs)
 
     def med(rows: list[dict[str, Any]]) -> dict[str, Any]:
         return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
     p, c = med(plain), med(ctl)
-    return {"budget": budget, "frames": frames, "runs": runs, "plain": p, "control": c,
+    return {"interleaved": inter, "budget": budget, "frames": frames, "runs": runs, "plain": p,
+            "control": c,
             "p99_delta_ms": c["p99_ms"] - p["p99_ms"],
             "runs_p99_ms": {"plain": [r["p99_ms"] for r in plain],
                             "control": [r["p99_ms"] for r in ctl]}}
