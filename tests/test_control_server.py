@@ -152,6 +152,21 @@ def test_malformed_requests_are_4xx_with_one_line_and_change_nothing(
     assert "Traceback" not in capfd.readouterr().err
 
 
+def test_broken_http_is_4xx_and_quiet(live: LiveRun, capfd: pytest.CaptureFixture[str]) -> None:
+    before = live.restyler.control.requested()
+    for raw in (b"\x00\x01garbage\r\n\r\n",
+                b"GET /state HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: -5\r\n\r\n",
+                b"GET /" + b"a" * 10000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+                b"POST /state HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                b"Transfer-Encoding: chunked\r\n\r\n2000\r\n" + b"x" * 0x2000 + b"\r\n0\r\n\r\n"):
+        with socket.create_connection(("127.0.0.1", live.server.port), timeout=5) as s:
+            s.sendall(raw)
+            head = s.recv(64)
+        assert head.split(b" ")[1].startswith(b"4"), head
+    assert live.restyler.control.requested() is before
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_a_client_that_disconnects_mid_stream_costs_nothing(
         live: LiveRun, capfd: pytest.CaptureFixture[str]) -> None:
     port = live.server.port
