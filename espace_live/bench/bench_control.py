@@ -158,6 +158,8 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
         extra = {"client_frames": watcher.frames, "jpegs_encoded": stage.slot.encoded,
                  "client_mib": round(watcher.bytes / 2**20, 1)}
     stage_ms = np.asarray(stats.stage_s)[15:] * 1000  # past the first half second
+    if stage_ms.size == 0:  # every frame but the first few dropped: nothing to time
+        stage_ms = np.array([np.nan])
     return {"frames": stats.frames_out, "dropped": stats.dropped,
             "p50_ms": float(np.median(stage_ms)), "p99_ms": float(np.percentile(stage_ms, 99)),
             **extra}
@@ -198,7 +200,7 @@ def bench_control(budget: Budget) -> dict[str, Any]:
     frames, runs = FRAMES[budget], RUNS[budget]
     with scratch_dir() as name:
         clip = make_clip(Path(name) / "loop.mp4", size=(640, 480), quick=budget == "quick")
-        one_run(clip, frames=30, control=True)  # warm-up: kernels loaded, first sessions made
+        one_run(clip, frames=60, control=True)  # warm-up: kernels loaded, first sessions made
         plain, ctl = [], []
         for _ in range(runs):
             plain.append(one_run(clip, frames=frames, control=False))
