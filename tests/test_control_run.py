@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import pty
+import socket
 import subprocess
 import sys
 import time
@@ -39,6 +40,15 @@ def test_bad_control_uses_are_usage_errors(test_clip: Path, tmp_path: Path,
                        stdin=subprocess.DEVNULL)
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.decode().count("\n") == 1
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = run_cli([str(test_clip), "-o", str(tmp_path / "o.mkv"), "--control", str(port)],
+                       env=cli_env, stdin=subprocess.DEVNULL)
+    err = proc.stderr.decode()
+    assert proc.returncode == 1 and err.count("\n") == 1, err
+    assert f"cannot serve the control page on 127.0.0.1:{port}" in err
 
 
 @pytest.mark.slow

@@ -46,9 +46,6 @@ def main(args: argparse.Namespace) -> int:
                          strength=args.strength, lookahead=args.lookahead,
                          texture_strength=args.texture_strength,
                          absolute=args.absolute, warn=_notice)
-        if address is not None:
-            stage.control.attach()  # keep tracking while the output is the input
-        stage.prepare()  # before the input opens: a camera's first frames must not wait
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
     timeout = args.timeout or STALL_TIMEOUT.get(in_kind)
@@ -56,7 +53,11 @@ def main(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as live_control:
         keys = None
         if address is not None:
+            # Listen before the tracker's second of set-up: a busy port fails at once.
+            stage.control.attach()  # keep tracking while the output is the input
             stage, keys = _start_control(live_control, stage, address, args.input, stop)
+        if stage is not None:
+            stage.prepare()  # before the input opens: a camera's first frames must not wait
         status = _run(args, stage, drop, timeout, live, stop, keys)
     return status
 
