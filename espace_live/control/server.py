@@ -41,8 +41,10 @@ from espace_live.errors import MissingDependencyError, OutputError
 MAX_CLIENTS = 8
 #: ``/preview.jpg`` re-encodes at most this often (seconds).
 PREVIEW_PERIOD = 0.1
-#: How often a stream looks for a new frame (seconds).
-STREAM_POLL = 0.01
+#: How often a stream looks for a new frame (seconds). Promptly: the filter puts a frame when
+#: it has finished it, so an encode started soon after runs while the filter waits for the
+#: next frame, not beside its work on the machine's other core.
+STREAM_POLL = 0.004
 TOKEN_HEADER = "X-Espace-Token"
 #: The page's files: the URL path → (file in the package's ``page`` folder, content type).
 ASSETS = {
