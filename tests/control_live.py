@@ -131,7 +131,8 @@ class LiveRun:
         return doc
 
     def post(self, change: dict[str, Any]) -> int:
-        """POST a change; returns how many frames had come out when the answer arrived."""
+        """POST a change; returns how many frames the filter had put out when the answer
+        arrived (counted where they leave the filter: the encoder's queue may hold a few)."""
         status, body = self.request("POST", "/state", change)
         assert status == 200, body
-        return len(self.sink.frames)
+        return self.stage.frames

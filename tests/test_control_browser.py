@@ -56,7 +56,7 @@ def test_the_page_drives_the_restyler(test_clip: Path, tmp_path: Path) -> None:
 
             angry.click()
             _until(lambda: live.state()["style"] == "angry")
-            n = len(live.out)
+            n = live.stage.frames  # where frames leave the filter
             live.wait_frames(n + 6)
             assert all(o.image is not live.sent[o.index].image for o in live.out[n + 2:n + 6])
             _until(lambda: "on" in (angry.get_attribute("class") or ""))
@@ -74,7 +74,7 @@ def test_the_page_drives_the_restyler(test_clip: Path, tmp_path: Path) -> None:
             slider.focus()
             page.keyboard.press("Home")  # all the way down: strength 0
             _until(lambda: live.state()["strength"] == 0)
-            n = len(live.out)
+            n = live.stage.frames  # where frames leave the filter
             live.wait_frames(n + 8)
             assert all(o.image is live.sent[o.index].image for o in live.out[n + 5:n + 8])
 

@@ -25,6 +25,8 @@ class LiveStage:
 
     Attributes
     ----------
+    frames : int
+        Frames out of the stage so far.
     dropped : int
         Frames the input dropped, as the pipeline last reported (set by the caller).
     """
@@ -35,7 +37,7 @@ class LiveStage:
         self.dropped = 0
         self._times: collections.deque[float] = collections.deque(maxlen=256)
         self._latency = float("nan")
-        self._frames = 0
+        self.frames = 0
 
     def push(self, frame: Frame) -> list[Frame]:
         return self._out(self.restyler.push(frame))
@@ -51,7 +53,7 @@ class LiveStage:
             now = time.perf_counter()
             last = frames[-1]
             self.slot.put(last)
-            self._frames += len(frames)
+            self.frames += len(frames)
             self._times.extend([now] * len(frames))
             if last.arrival:
                 self._latency = now - last.arrival
@@ -73,5 +75,5 @@ class LiveStage:
             "latency_ms": round(self._latency * 1000, 2),
             "dropped": self.dropped,
             "restarts": int(getattr(stats, "restarts", 0)),
-            "frames": self._frames,
+            "frames": self.frames,
         }
