@@ -60,17 +60,22 @@ class _Watcher:
 
 
 class _Timed:
-    """A stage that records when each push started and how long it took."""
+    """A stage that records when each push started, how long it took, and the filter thread's
+    own CPU time in it (which other processes' load does not inflate)."""
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
-        self.rows: list[tuple[float, float]] = []
+        self.rows: list[tuple[float, float, float]] = []
 
     def push(self, frame: Any) -> list[Any]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out: list[Any] = self.inner.push(frame)
-        self.rows.append((t0, time.perf_counter() - t0))
+        self.rows.append((t0, time.perf_counter() - t0, time.thread_time() - c0))
         return out
+
+    def cpu_ms(self) -> dict[str, float]:
+        cpu = np.array([r[2] for r in self.rows[15:]] or [np.nan]) * 1000
+        return {"cpu_p50_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99))}
 
     def flush(self) -> list[Any]:
         out: list[Any] = self.inner.flush()
@@ -114,10 +119,10 @@ def interleaved_run(clip: Path, *, frames: int, window: float = 1.0) -> dict[str
             done.set()
             toggler.join(timeout=5)
     rows = stage.rows[15:]
-    on = np.array([any(a <= t < b for a, b in watched) for t, _ in rows])
-    ms = np.array([dt for _, dt in rows]) * 1000
+    on = np.array([any(a <= t < b for a, b in watched) for t, _, _ in rows])
+    ms = np.array([dt for _, dt, _ in rows]) * 1000
     # Frames within 50 ms of a connect or a close belong to neither side.
-    edge = np.array([any(abs(t - x) < 0.05 for ab in watched for x in ab) for t, _ in rows])
+    edge = np.array([any(abs(t - x) < 0.05 for ab in watched for x in ab) for t, _, _ in rows])
 
     def fig(sel: np.ndarray) -> dict[str, float]:
         return {"frames": int(sel.sum()), "p50_ms": float(np.median(ms[sel])),
@@ -140,7 +145,8 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
     src = PacedSource(LoopSource(clip, frames=frames))
     if not control:
         restyler.prepare()
-        stats = pipeline.run(src, NullSink(), stage=restyler, drop="oldest")
+        timed = _Timed(restyler)
+        stats = pipeline.run(src, NullSink(), stage=timed, drop="oldest")
         extra: dict[str, Any] = {}
     else:
         from espace_live.control.server import ControlServer
@@ -151,8 +157,9 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
         stage = LiveStage(restyler)
         with ControlServer(restyler.control, stage.slot, figures=stage.figures) as server:
             watcher = _Watcher(server.port)
+            timed = _Timed(stage)
             try:
-                stats = pipeline.run(src, NullSink(), stage=stage, drop="oldest")
+                stats = pipeline.run(src, NullSink(), stage=timed, drop="oldest")
             finally:
                 watcher.close()
         extra = {"client_frames": watcher.frames, "jpegs_encoded": stage.slot.encoded,
@@ -162,7 +169,7 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
         stage_ms = np.array([np.nan])
     return {"frames": stats.frames_out, "dropped": stats.dropped,
             "p50_ms": float(np.median(stage_ms)), "p99_ms": float(np.percentile(stage_ms, 99)),
-            **extra}
+            **timed.cpu_ms(), **extra}
 
 
 def _render(result: dict[str, Any]) -> str:
@@ -171,14 +178,17 @@ def _render(result: dict[str, Any]) -> str:
         f"A looped synthetic clip at 640×480 paced at 30 fps, {result['frames']} frames per run, "
         f"{result['runs']} alternating run(s) of each (medians); the filter's time per frame.",
         "",
-        "| run | filter p50 | filter p99 | dropped | client frames | JPEGs encoded |",
-        "|---|---|---|---|---|---|",
-        f"| plain | {p['p50_ms']:.2f} ms | {p['p99_ms']:.2f} ms | {p['dropped']} | | |",
+        "| run | filter p50 | filter p99 | its thread's CPU p50 / p99 | dropped | client frames "
+        "| JPEGs encoded |",
+        "|---|---|---|---|---|---|---|",
+        f"| plain | {p['p50_ms']:.2f} ms | {p['p99_ms']:.2f} ms | {p['cpu_p50_ms']:.2f} / "
+        f"{p['cpu_p99_ms']:.2f} ms | {p['dropped']:.0f} | | |",
         f"| `--control`, one client on `/stream.mjpg` | {c['p50_ms']:.2f} ms | "
-        f"{c['p99_ms']:.2f} ms | {c['dropped']} | {c['client_frames']} | "
-        f"{c['jpegs_encoded']} |",
+        f"{c['p99_ms']:.2f} ms | {c['cpu_p50_ms']:.2f} / {c['cpu_p99_ms']:.2f} ms | "
+        f"{c['dropped']:.0f} | {c['client_frames']:.0f} | {c['jpegs_encoded']:.0f} |",
         "",
-        f"p99 difference: {result['p99_delta_ms']:+.2f} ms (limit: within 0.5 ms).",
+        f"p99 difference: {result['p99_delta_ms']:+.2f} ms (limit: within 0.5 ms); of the "
+        f"filter thread's own CPU time: {c['cpu_p99_ms'] - p['cpu_p99_ms']:+.2f} ms.",
         "",
         "The same under one load: one run with the server, a client watching in every other "
         "second.",
