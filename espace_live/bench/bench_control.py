@@ -124,9 +124,13 @@ def interleaved_run(clip: Path, *, frames: int, window: float = 1.0) -> dict[str
     # Frames within 50 ms of a connect or a close belong to neither side.
     edge = np.array([any(abs(t - x) < 0.05 for ab in watched for x in ab) for t, _, _ in rows])
 
+    cpu = np.array([c for _, _, c in rows]) * 1000
+
     def fig(sel: np.ndarray) -> dict[str, float]:
         return {"frames": int(sel.sum()), "p50_ms": float(np.median(ms[sel])),
-                "p99_ms": float(np.percentile(ms[sel], 99))}
+                "p99_ms": float(np.percentile(ms[sel], 99)),
+                "cpu_p50_ms": float(np.median(cpu[sel])),
+                "cpu_p99_ms": float(np.percentile(cpu[sel], 99))}
 
     w, u = fig(on & ~edge), fig(~on & ~edge)
     return {"watched": w, "unwatched": u, "p99_delta_ms": w["p99_ms"] - u["p99_ms"],
@@ -193,9 +197,10 @@ def _render(result: dict[str, Any]) -> str:
         "The same under one load: one run with the server, a client watching in every other "
         "second.",
         "",
-        "| frames | filter p50 | filter p99 |",
-        "|---|---|---|",
-        *(f"| {k} ({v['frames']}) | {v['p50_ms']:.2f} ms | {v['p99_ms']:.2f} ms |"
+        "| frames | filter p50 | filter p99 | its thread's CPU p50 / p99 |",
+        "|---|---|---|---|",
+        *(f"| {k} ({v['frames']}) | {v['p50_ms']:.2f} ms | {v['p99_ms']:.2f} ms | "
+          f"{v['cpu_p50_ms']:.2f} / {v['cpu_p99_ms']:.2f} ms |"
           for k, v in ((k, result["interleaved"][k]) for k in ("unwatched", "watched"))),
         "",
         f"p99 difference: {result['interleaved']['p99_delta_ms']:+.2f} ms.",

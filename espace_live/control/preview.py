@@ -27,11 +27,15 @@ class FrameSlot:
         How many frames were put (a client that saw ``seq`` waits for a larger one).
     encoded : int
         How many JPEGs were encoded (0 while nobody watches).
+    busy : bool
+        The filter is working on a frame (set by the filter): an encoder that waits for it to
+        be False runs in the filter's idle time, not beside it on a two-core machine.
     """
 
     def __init__(self, *, quality: int = JPEG_QUALITY) -> None:
         self._frame: Frame | None = None
         self.seq = 0
+        self.busy = False
         self.encoded = 0
         self._quality = quality
         self._lock = threading.Lock()  # the encoding side only: the filter never takes it

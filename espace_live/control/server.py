@@ -41,6 +41,8 @@ from espace_live.errors import MissingDependencyError, OutputError
 MAX_CLIENTS = 8
 #: ``/preview.jpg`` re-encodes at most this often (seconds).
 PREVIEW_PERIOD = 0.1
+#: Longest an encode waits for the filter to finish its frame (seconds).
+IDLE_WAIT = 0.05
 #: How often a stream looks for a new frame (seconds). Promptly: the filter puts a frame when
 #: it has finished it, so an encode started soon after runs while the filter waits for the
 #: next frame, not beside its work on the machine's other core.
@@ -269,7 +271,16 @@ class ControlServer:
         apply_changes(self.control, parse_changes(body))
         return self._state()
 
+    async def _idle(self) -> None:
+        """Until the filter is between frames (at most :data:`IDLE_WAIT`): the encode then
+        takes the machine's spare time, not the filter's."""
+        for _ in range(int(IDLE_WAIT / 0.001)):
+            if not self.slot.busy:
+                return
+            await asyncio.sleep(0.001)
+
     async def _preview(self, request: Any) -> Any:
+        await self._idle()
         got = self.slot.jpeg(max_age=PREVIEW_PERIOD)
         if got is None:
             return self._text(503, "no output frame yet")
@@ -289,6 +300,7 @@ class ControlServer:
                 if self.slot.seq == seen:
                     await asyncio.sleep(STREAM_POLL)
                     continue
+                await self._idle()
                 got = self.slot.jpeg()
                 if got is None:
                     await asyncio.sleep(STREAM_POLL)

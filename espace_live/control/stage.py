@@ -40,7 +40,11 @@ class LiveStage:
         self.frames = 0
 
     def push(self, frame: Frame) -> list[Frame]:
-        return self._out(self.restyler.push(frame))
+        self.slot.busy = True
+        try:
+            return self._out(self.restyler.push(frame))
+        finally:
+            self.slot.busy = False
 
     def flush(self) -> list[Frame]:
         return self._out(self.restyler.flush())
