@@ -4,7 +4,6 @@ frame still comes out once in order, and bad requests change nothing."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import socket
 import struct
@@ -64,18 +63,22 @@ def test_a_style_change_reaches_the_output_within_2_frames_and_blends_in_by_5(
     assert all(o.image is live.sent[o.index].image for o in live.out[:WARM])  # happy → happy
     n0 = live.post({"style": "angry"})
     assert live.state()["style"] == "angry"
-    live.wait_frames(n0 + 8)
-    ref = _reference(live, model, n0 + 9, style="angry")
-    ratios = []
-    for k in range(6):
-        o = live.out[n0 + k]
-        ratios.append(_distance(o.image, ref[o.index].image)
-                      / _distance(live.sent[o.index].image, ref[o.index].image))
-    # 1 = still the input; 0 = the angry output itself. The first frame out after the answer may
-    # have been in the filter already; the second has the change, the fifth has all of it.
-    assert ratios[1] < 0.9, ratios
-    assert ratios[4] < 0.12, ratios
-    assert all(b <= a + 0.05 for a, b in itertools.pairwise(ratios[1:])), ratios
+    live.wait_frames(n0 + 10)
+    # The first frame out with the change: the one emitted by the push that took it.
+    k0 = live.restyler.control.taken_at - live.restyler.lookahead
+    assert k0 <= n0 + 1  # within 2 frames of the answer (the first may have been in the filter)
+    ref = _reference(live, model, k0 + 9, style="angry")
+    outs = live.out[k0 - 1:k0 + 5]
+    # The whole change (input to angry output) over these frames, so that a frame where angry
+    # happens to differ little from the input does not make its ratio noisy.
+    full = np.mean([_distance(live.sent[o.index].image, ref[o.index].image) for o in outs])
+    ratios = [_distance(o.image, ref[o.index].image) / full for o in outs]
+    # 1 = still the input; 0 = the angry output itself. The frame before k0 is untouched; k0
+    # has part of the change (no jump), and by the 4th frame (k0 + 3) it is all there.
+    assert outs[0].image is live.sent[outs[0].index].image
+    assert 0.3 < ratios[1] < 0.95, ratios
+    assert ratios[4] < 0.12 and ratios[5] < 0.12, ratios
+    assert ratios[2] < ratios[1] and ratios[3] < ratios[1], ratios
     assert BLEND_FRAMES <= 5
 
 

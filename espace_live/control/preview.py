@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import cv2
 
@@ -36,6 +37,9 @@ class FrameSlot:
         self._frame: Frame | None = None
         self.seq = 0
         self.busy = False
+        #: Called (from the filter's thread) after each put while set: the server sets it while
+        #: a stream is open, to a call that must not wait (``loop.call_soon_threadsafe``).
+        self.on_put: Callable[[], None] | None = None
         self.encoded = 0
         self._quality = quality
         self._lock = threading.Lock()  # the encoding side only: the filter never takes it
@@ -47,6 +51,9 @@ class FrameSlot:
         """Offer the newest frame (the filter's thread; one writer)."""
         self._frame = frame
         self.seq += 1
+        hook = self.on_put
+        if hook is not None:
+            hook()
 
     def jpeg(self, *, max_age: float = 0.0) -> tuple[bytes, int] | None:
         """The latest frame as JPEG bytes and its ``seq``, or None before the first frame.

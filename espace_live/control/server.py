@@ -43,10 +43,10 @@ MAX_CLIENTS = 8
 PREVIEW_PERIOD = 0.1
 #: Longest an encode waits for the filter to finish its frame (seconds).
 IDLE_WAIT = 0.05
-#: How often a stream looks for a new frame (seconds). Promptly: the filter puts a frame when
-#: it has finished it, so an encode started soon after runs while the filter waits for the
-#: next frame, not beside its work on the machine's other core.
-STREAM_POLL = 0.004
+#: Longest a stream waits for a new frame before looking again (seconds). Streams are woken by
+#: the filter's put instead (one wake-up per frame, no polling of the GIL): the encode then runs
+#: right after the filter finished a frame, in its idle time.
+STREAM_POLL = 0.25
 TOKEN_HEADER = "X-Espace-Token"
 #: The page's files: the URL path → (file in the package's ``page`` folder, content type).
 ASSETS = {
@@ -122,6 +122,8 @@ class ControlServer:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._closing = False
+        self._streams = 0
+        self._next_frame: asyncio.Future[None] | None = None
 
     # -- life cycle ----------------------------------------------------------------------------
 
@@ -153,6 +155,7 @@ class ControlServer:
     def close(self) -> None:
         """Stop serving (open streams end) and wait for the thread."""
         self._closing = True
+        self.slot.on_put = None
         if self._loop is not None and self._thread is not None and self._thread.is_alive():
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(timeout=5)
@@ -295,15 +298,16 @@ class ControlServer:
         })
         await response.prepare(request)
         seen = -1
+        self._watch(+1)
         try:
             while not self._closing:
                 if self.slot.seq == seen:
-                    await asyncio.sleep(STREAM_POLL)
+                    await self._wait_frame()
                     continue
                 await self._idle()
                 got = self.slot.jpeg()
                 if got is None:
-                    await asyncio.sleep(STREAM_POLL)
+                    await self._wait_frame()
                     continue
                 jpeg, seen = got
                 head = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\n"
@@ -311,7 +315,35 @@ class ControlServer:
                 await response.write(head + jpeg + b"\r\n")
         except (ConnectionError, asyncio.CancelledError):
             pass  # the client went away: nothing to clean up but this loop
+        finally:
+            self._watch(-1)
         return response
+
+    def _watch(self, change: int) -> None:
+        """Count open streams; the filter signals new frames only while there is one."""
+        self._streams += change
+        loop = self._loop
+        if self._streams > 0 and self.slot.on_put is None and loop is not None:
+
+            def signal() -> None:  # the filter's thread: never waits
+                with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+                    loop.call_soon_threadsafe(self._frame_came)
+
+            self.slot.on_put = signal
+        elif self._streams == 0:
+            self.slot.on_put = None
+
+    def _frame_came(self) -> None:
+        fut, self._next_frame = self._next_frame, None
+        if fut is not None and not fut.done():
+            fut.set_result(None)
+
+    async def _wait_frame(self) -> None:
+        assert self._loop is not None
+        if self._next_frame is None:
+            self._next_frame = self._loop.create_future()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(self._next_frame), STREAM_POLL)
 
 
 def _host_name(header: str) -> str:

@@ -147,6 +147,10 @@ class Control:
         The blended strength times the bypass effect (0 once bypass is in).
     needs_estimate : bool
         Whether :meth:`source` needs the auto-style estimate for this frame.
+    frames : int
+        Steps taken (frames pushed since the control began).
+    taken_at : int
+        The step (from 0) that took the latest change, -1 before any.
     touched : bool
         A controller has spoken (or :meth:`attach` was called): the Restyler keeps tracking even
         while its output is its input, so that a change shows within two frames.
@@ -171,6 +175,7 @@ class Control:
         self.strength = float(strength)
         self.needs_estimate = source is None
         self.frames = 0
+        self.taken_at = -1
 
     # -- the controller's side (any one thread) ------------------------------------------------
 
@@ -225,6 +230,7 @@ class Control:
             new, self._pending = self._pending, None
         old = self._applied
         if new is not None:
+            self.taken_at = self.frames
             if not np.array_equal(new.target, old.target):
                 self._target.retarget(new.target.astype(np.float32), self.target)
             if not _same_source(new.source, old.source):
