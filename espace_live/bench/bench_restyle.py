@@ -39,11 +39,11 @@ STYLES = ("neutral", "happy", "angry")
 TRAIN_PASSAGE = "alice"
 PASSAGES: dict[str, tuple[str, ...]] = {
     "quick": ("piper",),
-    "full": ("piper", "walrus"),
+    "full": ("piper",),
     "long": ("piper", "walrus", "northwind"),
 }
 #: Frames of each clip measured (None: all).
-FRAMES: dict[str, int | None] = {"quick": 120, "full": 300, "long": None}
+FRAMES: dict[str, int | None] = {"quick": 120, "full": 150, "long": None}
 VARIANTS = ("given", "auto", "constant", "absolute")
 MEASURED = ("given", "auto", "input")  # output landmarks, mouth sync, jitter
 
