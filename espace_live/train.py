@@ -314,18 +314,11 @@ def _capacity(app: AppearanceModel, columns: np.ndarray, opts: TrainOptions,
     s, c, _ = columns.shape
     bs = columns[:, :, : app.Ks] / app.ws
     bg = (columns[:, :, app.Ks :] / app.wg).reshape(s, c, 3, app.Kg)
-    grid = capacity.default_grid(max_shape=app.Ks, max_texture=app.Kg, n_columns=c // 2,
-                                 posture=opts.posture is not False)
-    cands = [g for g in grid
-             if (opts.shape_modes is None or g.shape_modes == opts.shape_modes)
-             and (opts.texture_modes is None or g.texture_modes == opts.texture_modes)
-             and (opts.content_dim is None or g.content_dim == opts.content_dim)
-             and (opts.ridge is None or g.ridge == opts.ridge)
-             and (opts.posture is not True or g.posture_weight > 0)]
-    if not cands:
-        cands = [capacity.Capacity(opts.shape_modes or app.Ks, opts.texture_modes or app.Kg,
-                                   opts.content_dim or 10, opts.ridge or 0.15,
-                                   1.0 if opts.posture else 0.0)]
+    cands = capacity.default_grid(
+        max_shape=app.Ks, max_texture=app.Kg, n_columns=c // 2, posture=opts.posture is not False,
+        shape_modes=opts.shape_modes, texture_modes=opts.texture_modes,
+        content_dim=opts.content_dim, ridge=opts.ridge,
+        posture_weight=None if opts.posture is None else (1.0 if opts.posture else 0.0))
     slot = opts.bundle - 1 - (opts.bundle - 1) // 2  # the frame the default look-ahead emits
     return capacity.choose_capacity(bs, bg, app.shape_var, app.tex_var, bundle=opts.bundle,
                                     slot=slot, candidates=cands, bp=postures)
@@ -517,7 +510,7 @@ def train(
         "bilinear_relative_error": round(float(np.linalg.norm(recon) /
                                                np.linalg.norm(bilinear.stack(y3))), 6),
         "tracker_residual_median": round(float(np.median(own)), 4),
-        "refine_rounds": int(opts.refine),
+        "refine_rounds": int(opts.refine if truth is None else 0),
         "ridge": float(cap.ridge),
         "capacity": _capacity_stats(choice),
         "posture": posture is not None,

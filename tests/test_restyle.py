@@ -267,7 +267,8 @@ def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
             want = A * want + (1 - A) * previous
         else:
             want = own  # the first restyled frame: no earlier bundle saw it
-        np.testing.assert_allclose(got[i], want, rtol=1e-4, atol=1e-5)
+        # The model's learnt gains (manifest "restyle") scale the smoothed change per block.
+        np.testing.assert_allclose(got[i], want * r._gain, rtol=1e-4, atol=1e-5)
         previous = want
     # Causal (no look-ahead): no bundle but the frame's own predicts it; then the smoothing.
     deltas.clear()
@@ -284,5 +285,5 @@ def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
         if previous is not None and i == last + 1:
             want = A * want + (1 - A) * previous
         last = i
-        np.testing.assert_allclose(got[i], want, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(got[i], want * r0._gain, rtol=1e-4, atol=1e-5)
         previous = want

@@ -142,3 +142,41 @@ def test_refined_training_points_follow_the_face_more_closely(takes: list[Take])
     after = moving_error(refined)
     assert after < 0.9 * before
     assert mesh.SUBSET.size == refined[0].shape[1]
+
+
+def test_the_model_records_its_validated_capacity_and_gains(trained: tuple[Path, dict]) -> None:
+    path, result = trained
+    model = load_model(path)
+    cap = result["training"]["capacity"]
+    assert cap["validated"] and cap["candidates"] >= 12 and cap["curve"]
+    best = cap["curve"][0]
+    # J was given (8): the validation chose the rest, and the model is the one it chose.
+    assert best["content_dim"] == 8 == model.J
+    assert (best["shape_modes"], best["texture_modes"]) == (model.appearance.Ks,
+                                                            model.appearance.Kg)
+    assert [r["error"] for r in cap["curve"]] == sorted(r["error"] for r in cap["curve"])
+    gains = model.manifest["restyle"]
+    assert 0.0 <= gains["shape_gain"] <= 2.0 and 0.0 <= gains["texture_gain"] <= 2.0
+    assert model.posture is None and model.K == model.appearance.K  # posture is off by default
+
+
+def test_the_oracle_trains_on_the_truth_and_aligns_by_content_time(
+    takes: list[Take], tmp_path: Path
+) -> None:
+    from espace_live.face import mesh
+    from espace_live.train import TakeTruth
+
+    truth = []
+    for t in takes:
+        with np.load(t.path.with_suffix(".npz")) as z:
+            truth.append(TakeTruth(mesh.subset(z["landmarks"]).astype(np.float32),
+                                   z["content_time"].astype(np.float64)))
+    result = train(takes, tmp_path / "oracle", options=TrainOptions(content_dim=8),
+                   truth=truth)
+    ct_ref = truth[0].content_time
+    for take, tr in zip(takes[1:], truth[1:], strict=True):
+        pairs = result["frame_pairs"][take.style]
+        assert alignment_error(pairs, ct_ref, tr.content_time, 30.0) <= 0.5
+    assert result["training"]["refine_rounds"] == 0  # ground-truth points need no refining
+    with pytest.raises(UsageError, match="one entry per take"):
+        train(takes, tmp_path / "bad", truth=truth[:1])

@@ -68,16 +68,20 @@ class CapacityChoice:
 
 
 def default_grid(*, max_shape: int, max_texture: int, n_columns: int,
-                 posture: bool = False) -> list[Capacity]:
+                 posture: bool = False, shape_modes: int | None = None,
+                 texture_modes: int | None = None, content_dim: int | None = None,
+                 ridge: float | None = None, posture_weight: float | None = None
+                 ) -> list[Capacity]:
     """The candidates the trainer tries: modes and J on a doubling grid, three ridges, and
-    (``posture``) three posture weights."""
-    ks = [k for k in (16, 32, 64) if k <= max_shape] or [max_shape]
-    kg = [k for k in (8, 16) if k <= max_texture] or [max_texture]
-    js = [j for j in (6, 10, 14, 20) if j < n_columns] or [max(1, n_columns - 1)]
-    ridges = (0.05, 0.15, 0.4)
-    pws = (0.0, 0.5, 1.0) if posture else (0.0,)
-    return [Capacity(a, b, c, r, w)
-            for a, b, c, r, w in itertools.product(ks, kg, js, ridges, pws)]
+    (``posture``) three posture weights; a dimension given by keyword is fixed to it."""
+    ks = [shape_modes] if shape_modes else [k for k in (16, 32, 64) if k <= max_shape]
+    kg = [texture_modes] if texture_modes else [k for k in (8, 16) if k <= max_texture]
+    js = [content_dim] if content_dim else [j for j in (6, 10, 14, 20) if j < n_columns]
+    ridges = [ridge] if ridge is not None else [0.05, 0.15, 0.4]
+    pws = ([posture_weight] if posture_weight is not None
+           else [0.0, 0.5, 1.0] if posture else [0.0])
+    return [Capacity(a, b, c, r, w) for a, b, c, r, w in itertools.product(
+        ks or [max_shape], kg or [max_texture], js or [max(1, n_columns - 1)], ridges, pws)]
 
 
 def _folds(starts: np.ndarray, n_folds: int, bundle: int) -> list[tuple[np.ndarray, np.ndarray]]:
