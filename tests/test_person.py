@@ -247,6 +247,23 @@ def test_a_synthetic_stranger_is_refused(default_model: Any, own_frames: list[np
         assert said == [STRANGER_MESSAGE]
 
 
+@pytest.mark.parametrize("actor", ["hopper", "photographer", "canon", "dahlgren"])
+def test_every_other_actor_is_refused(default_model: Any, own_model: Any, tmp_path: Path,
+                                      actor: str) -> None:
+    # Both models are trained on the astronaut: every other actor is a stranger.
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+
+    path = tmp_path / f"{actor}.mp4"
+    render_clip(path, style="happy", text="Hello there. How are you today?", seed=7,
+                actor=actor)
+    frames = _decode(path)
+    for model in (default_model, own_model):
+        said: list[str] = []
+        assert _restyle(model, frames, warn=said.append).sum() == 0, actor
+        assert said == [STRANGER_MESSAGE]
+
+
 # --------------------------------------------------------------------------------------------
 # The own person: kept through what a real call does
 
