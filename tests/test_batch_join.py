@@ -60,7 +60,11 @@ def test_a_3_minute_clip_in_segments_matches_a_single_run(
     assert rec["status"] == "done" and rec["segments"] >= 4, rec
     assert rec["frames"] == seconds * fps
     _same_as_single_run(single, tmp_path / "out" / f"long{ext}", seconds * fps)
-    assert not list((tmp_path / "out").glob(".*"))  # segments and temporaries removed
+    # Segments and temporaries removed; a local Dask cluster's worker log stays only when its
+    # workers said something (a heartbeat lost at shutdown on a loaded machine, say).
+    from espace_live.batch.runner import WORKER_LOG
+
+    assert not [p for p in (tmp_path / "out").glob(".*") if p.name != WORKER_LOG]
 
 
 def _frames(path: Path) -> list[np.ndarray]:
