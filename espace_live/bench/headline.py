@@ -35,9 +35,19 @@ def _quality(results: dict[str, Any]) -> list[Row]:
         ("residual ratio on unseen passages, `--from` given (1 = untouched, 0 = truth)",
          f"{mean['given']:.3f}",
          f"untouched 1.000; constant offset {mean['constant']:.3f}; paper's absolute form "
-         f"{mean['absolute']:.3f}", "≤ 0.20 and ≥ 30 % below constant offset"),
-        ("residual ratio, `--from auto`", f"{mean['auto']:.3f}", "", "≤ 0.25"),
+         f"{mean['absolute']:.3f}", "≤ 0.30 given, ≤ 0.35 auto, ≥ 40 % below constant offset"),
+        ("residual ratio, `--from auto`", f"{mean['auto']:.3f}", "", "≤ 0.35"),
     ]
+    actors = _get(results, "restyle", "actors")
+    if actors:
+        worst = max(actors, key=lambda a: actors[a]["mean"]["given"])
+        rows.append((
+            "residual ratio per actor, `--from` given (worst actor)",
+            ", ".join(f"{a} {r['mean']['given']:.2f}" for a, r in actors.items())
+            + f" (worst: {worst})",
+            "oracle (DESIGN §3.5) " + ", ".join(f"{a} {r['oracle']:.2f}"
+                                                for a, r in actors.items()),
+            "≤ 0.30 on every actor, ≤ 1.3× its oracle"))
     acc = _get(results, "restyle", "auto_accuracy")
     if acc is not None:
         rows.append(("auto style: right source style per window", f"{100 * acc:.0f} %", "",

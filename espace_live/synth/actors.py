@@ -56,6 +56,9 @@ class Actor:
         Gaussian blur sigma (photo pixels) applied to the photo before use: a soft photo.
     grey : bool
         The photo is rendered in grey.
+    canvas : {"mirror", "smear"}
+        How the photo extends past its edges: a blurred mirror, or its edge smeared outwards (for
+        a small framing, where a mirror would show a second face).
     """
 
     name: str
@@ -68,6 +71,7 @@ class Actor:
     posture: float = 0.0
     soften: float = 0.0
     grey: bool = False
+    canvas: Literal["mirror", "smear"] = "mirror"
 
     def gain(self, style: str) -> float:
         """How strongly ``style`` shows on this actor."""
@@ -132,6 +136,7 @@ ACTORS: dict[str, Actor] = {
         centre=(0.45, 0.5),
         style_gain=(("happy", 1.3), ("angry", 0.8), ("surprised", 1.2)),
         posture=1.0,
+        canvas="smear",
     ),
     "canon": Actor(
         name="canon",

@@ -71,9 +71,11 @@ def _clean_mouth(img: np.ndarray, rig: Rig) -> np.ndarray:
 
 def _padded_photo(pad: int, rig: Rig) -> np.ndarray:
     img = _clean_mouth(photo(rig.actor), rig)
-    # The border is the photo's edge smeared outwards and blurred, so no second face appears
-    # in it (a mirror would show one where a small framing reaches the border).
-    big = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    # The border is a blurred mirror, or the photo's edge smeared outwards where a small
+    # framing would show the mirror's second face (Actor.canvas).
+    smear = get_actor(rig.actor).canvas == "smear"
+    big = cv2.copyMakeBorder(img, pad, pad, pad, pad,
+                             cv2.BORDER_REPLICATE if smear else cv2.BORDER_REFLECT_101)
     blur = cv2.GaussianBlur(big, (0, 0), 18)
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0 : h + 2 * pad, 0 : w + 2 * pad]
