@@ -17,6 +17,7 @@ import av
 import cv2
 import numpy as np
 import pytest
+from conftest import ROOT, run_cli
 
 from espace_live.face.identity import alignment, five_points
 from espace_live.face.landmarker import FaceLandmarker
@@ -30,7 +31,6 @@ from espace_live.person import (
     shared_embedder,
 )
 from espace_live.restyle import STRANGER_MESSAGE, Restyler
-from tests.conftest import ROOT, run_cli
 
 REALCLIPS = ROOT.parent / "shared" / "realclips"
 #: Frames of each real clip run through the Restyler: enough for the first decision and a
