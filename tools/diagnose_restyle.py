@@ -59,15 +59,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from espace_live.bench import stages  # noqa: E402
 from espace_live.bench.bench_restyle import STYLES  # noqa: E402
 from espace_live.bench.quality import face_mask, residual_ratio  # noqa: E402
 from espace_live.face import mesh  # noqa: E402
-from espace_live.face.warp import sample_texture  # noqa: E402
-from espace_live.learn.appearance import encode, normalise  # noqa: E402
-from espace_live.media.frames import Frame  # noqa: E402
 from espace_live.model import Model, load_model  # noqa: E402
-from espace_live.restyle import Restyler  # noqa: E402
-from espace_live.synthesis import Synthesizer, build_synthesis_mesh  # noqa: E402
 
 Hook = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
 
@@ -97,54 +93,20 @@ TRACKING = {"tracking": "eigen"}
 
 def run_restyler(model: Model, frames: list[np.ndarray], *, points: np.ndarray | None = None,
                  hook: Hook | None = None, **options: Any) -> tuple[list[np.ndarray], list]:
-    """The Restyler over decoded frames; returns the outputs and each pushed frame's fit."""
-    r = Restyler(model, warn=lambda _m: None, delta_hook=hook, **{**TRACKING, **options})
-    out: list[Frame] = []
-    fits = []
-    for i, img in enumerate(frames):
-        out += r.push(Frame(img, i, None, i), points=None if points is None else points[i])
-        fits.append(r.last_fit)
-    out += r.flush()
-    return [f.image for f in out], fits
+    """:func:`espace_live.bench.stages.run_restyler` with this tool's ``--tracking``."""
+    return stages.run_restyler(model, frames, points=points, hook=hook,
+                               **{**TRACKING, **options})
 
 
-def recorder(store: dict[int, np.ndarray], ys: dict[int, np.ndarray]) -> Hook:
-    """A delta hook that keeps each frame's Δy in ``store`` and y in ``ys``, changing nothing."""
-    def hook(i: int, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
-        store[i] = dy.copy()
-        ys[i] = y.copy()
-        return dy
-    return hook
-
-
-def codes(model: Model, frames: list[np.ndarray], lm: np.ndarray) -> np.ndarray:
-    """y of each frame at its ground-truth points, by the Restyler's definition."""
-    app = model.appearance
-    tex = np.stack([sample_texture(app.sampler, f, mesh.subset(p)) for f, p in zip(frames, lm,
-                                                                              strict=True)])
-    return np.asarray(encode(app, mesh.subset(lm), tex), np.float32)
+recorder = stages.recorder
+codes = stages.codes
 
 
 def warp_direct(model: Model, d: dict[str, Any], *, texture: bool,
                 pose_normalised: bool) -> list[np.ndarray]:
     """The input warped by the real synthesis to the truth's ground-truth shape."""
-    app = model.appearance
-    synth = Synthesizer(build_synthesis_mesh(app.ref_shape), app.sampler, d["inputs"][0].shape)
-    outs = []
-    for img, timg, a, b in zip(d["inputs"], d["truths"], d["lm_in"], d["lm_t"], strict=True):
-        src, dst = mesh.subset(a), mesh.subset(b)
-        x_in, pose = normalise(app, src)
-        if pose_normalised:
-            x_t, _ = normalise(app, dst)
-            dx = (x_t - x_in).reshape(-1, 2)
-            dst = src + dx @ pose[:, :2].T
-        dg = None
-        if texture:
-            dg = (sample_texture(app.sampler, timg, mesh.subset(b))
-                  - sample_texture(app.sampler, img, src))
-        out, _ = synth.render(img, src.astype(np.float32), dst.astype(np.float32), pose, dg)
-        outs.append(out)
-    return outs
+    return stages.warp_direct(model, d["inputs"], d["truths"], d["lm_in"], d["lm_t"],
+                              texture=texture, pose_normalised=pose_normalised)
 
 
 def y_error(recorded: dict[int, np.ndarray], ideal: Callable[[int, np.ndarray], np.ndarray],
