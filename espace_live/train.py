@@ -12,6 +12,7 @@ graphs, arrays and manifest are byte-identical with or without sidecars.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -444,13 +445,11 @@ def train(
 
     # The head's posture per frame (learn.posture), aligned like the codes.
     frame = posture_frame(app)
-    postures = []
-    start = 0
-    for d, (style, pairs) in zip(data, paths.items(), strict=True):
-        post = take_postures(fit.poses[start : start + d.n_frames], frame)
-        start += d.n_frames
-        postures.append(align.columns_for_reference(pairs, post, ref.n_frames))
-        del style
+    starts_of = np.cumsum([0] + [d.n_frames for d in data])
+    take_post = [take_postures(fit.poses[a:b], frame)
+                 for a, b in itertools.pairwise(starts_of)]
+    postures = [align.columns_for_reference(paths[d.take.style], post, ref.n_frames)
+                for d, post in zip(data, take_post, strict=True)]
     post_cols = np.stack(postures)  # (S, C, 4)
 
     t0 = time.perf_counter()
@@ -469,13 +468,10 @@ def train(
              if choice is not None and opts.learn_gains else (1.0, 1.0))
     posture = None
     if cap.posture_weight > 0:
-        wp = cap.posture_weight / float(np.sqrt(np.nansum(np.nanvar(post_cols, axis=(0, 1)))))
+        wp = capacity.posture_block_weight(post_cols, cap.posture_weight)
         columns = np.concatenate([columns, wp * post_cols], axis=2)
-        start = 0
-        for d in data:
-            d.codes = np.concatenate([d.codes, wp * take_postures(
-                fit.poses[start : start + d.n_frames], frame)], axis=1)
-            start += d.n_frames
+        for d, post in zip(data, take_post, strict=True):
+            d.codes = np.concatenate([d.codes, wp * post], axis=1)
         posture = {"weight": wp, "point": frame.point, "iod": frame.iod}
     timings["capacity_s"] = time.perf_counter() - t0
 

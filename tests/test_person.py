@@ -7,13 +7,13 @@ the tests that need them skip when that folder is absent.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import av
 import cv2
 import numpy as np
 import pytest
@@ -31,6 +31,7 @@ from espace_live.person import (
     shared_embedder,
 )
 from espace_live.restyle import STRANGER_MESSAGE, Restyler
+from espace_live.synth.measure import decode_frames
 
 REALCLIPS = ROOT.parent / "shared" / "realclips"
 #: Frames of each real clip run through the Restyler: enough for the first decision and a
@@ -49,13 +50,7 @@ needs_realclips = pytest.mark.skipif(
 
 
 def _decode(path: Path, limit: int | None = None) -> list[np.ndarray]:
-    out = []
-    with av.open(str(path)) as c:
-        for f in c.decode(video=0):
-            if limit is not None and len(out) >= limit:
-                break
-            out.append(f.to_ndarray(format="rgb24"))
-    return out
+    return list(itertools.islice(decode_frames(path), limit))
 
 
 def _restyle(model: Any, images: Sequence[np.ndarray],

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 from pathlib import Path
 from typing import Any
@@ -29,15 +30,9 @@ REALCLIPS = Path(__file__).resolve().parents[2].parent / "shared" / "realclips"
 
 
 def _decode(path: Path, limit: int | None) -> list[np.ndarray]:
-    import av
+    from espace_live.synth.measure import decode_frames
 
-    out: list[np.ndarray] = []
-    with av.open(str(path)) as c:
-        for f in c.decode(video=0):
-            if limit is not None and len(out) >= limit:
-                break
-            out.append(f.to_ndarray(format="rgb24"))
-    return out
+    return list(itertools.islice(decode_frames(path), limit))
 
 
 def _run(model: Any, frames: list[np.ndarray], *, check: bool = True) -> dict[str, Any]:

@@ -27,7 +27,8 @@ import numpy as np
 from espace_live.errors import UsageError
 from espace_live.learn.bilinear import ridge_pinv
 
-__all__ = ["GAIN_RANGE", "Capacity", "CapacityChoice", "choose_capacity", "default_grid"]
+__all__ = ["GAIN_RANGE", "Capacity", "CapacityChoice", "choose_capacity", "default_grid",
+           "posture_block_weight"]
 
 #: The change's gain per block may be learnt within this range.
 GAIN_RANGE = (0.0, 2.0)
@@ -82,6 +83,13 @@ def default_grid(*, max_shape: int, max_texture: int, n_columns: int,
            else [0.0, 0.5, 1.0] if posture else [0.0])
     return [Capacity(a, b, c, r, w) for a, b, c, r, w in itertools.product(
         ks or [max_shape], kg or [max_texture], js or [max(1, n_columns - 1)], ridges, pws)]
+
+
+def posture_block_weight(bp: np.ndarray, weight: float) -> float:
+    """The posture block's weight in y: ``weight`` times unit total variance over the (S, C, 4)
+    aligned postures ``bp`` (NaN left out), as ``ws`` and ``wg`` give the other blocks."""
+    return float(weight) / float(np.sqrt(max(float(np.nansum(np.nanvar(bp, axis=(0, 1)))),
+                                             1e-30)))
 
 
 def _folds(starts: np.ndarray, n_folds: int, bundle: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -156,7 +164,6 @@ def choose_capacity(
         raise UsageError("too few bundles to cross-validate the model's capacity")
     frame = starts + slot  # the scored frame of every bundle
     blocks = 3 if bp is not None else 2
-    p_var = float(np.nansum(np.nanvar(bp, axis=(0, 1)))) if bp is not None else 1.0
     groups: dict[tuple[int, int, float], list[Capacity]] = {}
     for cand in candidates:
         key = (cand.shape_modes, cand.texture_modes, cand.posture_weight)
@@ -165,7 +172,7 @@ def choose_capacity(
     for (ks, kg, pw), cands in groups.items():
         ws = 1.0 / np.sqrt(float(shape_var[:ks].sum()))
         wg = 1.0 / np.sqrt(float(tex_var[:, :kg].sum()))
-        wp = pw / np.sqrt(max(p_var, 1e-30))
+        wp = posture_block_weight(bp, pw) if bp is not None else 0.0
         parts = [ws * bs[:, :, :ks], wg * bg[:, :, :, :kg].reshape(s, c, 3 * kg)]
         if pw > 0 and bp is not None:
             parts.append(wp * bp)
