@@ -355,6 +355,8 @@ def write_model_folder(
     }
     if identity is not None:
         arrays["identity_template"] = np.asarray(identity["template"], np.float32)
+    if app.shape_pose is not None:
+        arrays["shape_pose"] = np.asarray(app.shape_pose, np.float32)
     graphs = {
         "encode": export.build_encode_graph(app, basis_dtype=basis_dtype),
         "decode": export.build_decode_graph(app, basis_dtype=basis_dtype),
@@ -847,6 +849,9 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     for name, (want_in, want_out) in _expected_graphs(dims).items():
         _check_graph(name, graphs[name], want_in, want_out)
     _check_identity(manifest, arrays)
+    if "shape_pose" in arrays and arrays["shape_pose"].shape != (dims["Ks"], 4):
+        raise _fail(f"{ARRAYS_FILE}: shape_pose is {arrays['shape_pose'].shape}, expected "
+                    f"({dims['Ks']}, 4)")
 
     appearance = _appearance_view(manifest, mesh, arrays)
     return Model(
@@ -920,6 +925,7 @@ def _appearance_view(
         texture_explained=(tex_expl[0], tex_expl[1], tex_expl[2]),
         n_frames=n_frames,
         pose_points=pose_points,
+        shape_pose=f32("shape_pose") if "shape_pose" in arrays else None,
     )
     try:
         _ = app.sampler

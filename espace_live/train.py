@@ -15,13 +15,14 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from espace_live.errors import InputError, NoFaceError, UsageError
+from espace_live.face import mesh
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import SUBSET
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
@@ -33,6 +34,7 @@ from espace_live.learn.appearance import (
     truncate_appearance,
 )
 from espace_live.learn.posture import posture_frame, take_postures
+from espace_live.learn.shape_pose import fit_shape_pose
 from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -120,6 +122,10 @@ class TrainOptions:
     #: cost the actor whose styles keep the head still (hopper, neutral → happy: 0.56 → 0.92;
     #: docs/method.md, "Head posture").
     posture: bool | None = False
+    #: Learn the similarity the pose fit takes from each expression and give it back in the
+    #: restyle (:mod:`espace_live.learn.shape_pose`; docs/method.md, "The pose an expression
+    #: moves"). False: the shape change is synthesised through the input's pose alone.
+    pose_from_shape: bool = True
     basis_dtype: str = "float16"
     #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
     #: points"): fit the appearance model, fit it back to every training frame from the
@@ -464,6 +470,11 @@ def train(
         columns = recode(full, app, columns)
         for d in data:
             d.codes = recode(full, app, d.codes)
+    if opts.pose_from_shape:
+        app = replace(app, shape_pose=fit_shape_pose(
+            [d.codes[:, : app.Ks] / app.ws for d in data],
+            [fit.poses[a:b] for a, b in itertools.pairwise(starts_of)],
+            app.ref_shape, mesh.pose_weights(app.pose_points), fps=[d.fps for d in data]))
     gains = ((choice.shape_gain, choice.texture_gain)
              if choice is not None and opts.learn_gains else (1.0, 1.0))
     posture = None

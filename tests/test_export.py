@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import onnx
 import pytest
@@ -58,8 +60,13 @@ def test_encode_graph_matches_numpy(app: A.AppearanceModel, basis_dtype: str) ->
         assert _rel(y, want) < 1e-4
 
 
+@pytest.mark.parametrize("shape_pose", [False, True])
 @pytest.mark.parametrize("basis_dtype", ["float32", "float16"])
-def test_decode_graph_matches_numpy(app: A.AppearanceModel, basis_dtype: str) -> None:
+def test_decode_graph_matches_numpy(app: A.AppearanceModel, basis_dtype: str,
+                                    shape_pose: bool) -> None:
+    if shape_pose:  # the pose change a shape change brings (learn.shape_pose)
+        lp = np.random.default_rng(6).normal(scale=0.2, size=(app.Ks, 4)).astype(np.float32)
+        app = replace(app, shape_pose=lp)
     sess = E.make_session(E.build_decode_graph(app, basis_dtype=basis_dtype))  # type: ignore[arg-type]
     ref_app = _rounded(app, basis_dtype)
     y = np.random.default_rng(5).normal(size=app.K).astype(np.float32)
@@ -69,6 +76,8 @@ def test_decode_graph_matches_numpy(app: A.AppearanceModel, basis_dtype: str) ->
     assert shape.shape == (app.n_points, 2) and tex.shape == (app.n_pixels, 3)
     assert _rel(shape, want_s) < 1e-4 and _rel(tex, want_t) < 1e-4
     assert _rel(dshape, want_ds) < 1e-4 and _rel(dtex, want_dt) < 1e-4
+    if shape_pose:
+        assert _rel(dshape, shape - ref_app.ref_shape) > 1e-2  # the pose change is in it
 
 
 def _rounded(app: A.AppearanceModel, basis_dtype: str) -> A.AppearanceModel:

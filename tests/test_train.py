@@ -158,6 +158,10 @@ def test_the_model_records_its_validated_capacity_and_gains(trained: tuple[Path,
     gains = model.manifest["restyle"]
     assert 0.0 <= gains["shape_gain"] <= 2.0 and 0.0 <= gains["texture_gain"] <= 2.0
     assert model.posture is None and model.K == model.appearance.K  # posture is off by default
+    # The pose change each shape mode brings was learnt (learn.shape_pose) and stored.
+    lp = model.appearance.shape_pose
+    assert lp is not None and lp.shape == (model.appearance.Ks, 4) and np.isfinite(lp).all()
+    assert np.abs(lp).max() > 0
 
 
 def test_the_oracle_trains_on_the_truth_and_aligns_by_content_time(

@@ -96,6 +96,10 @@ class AppearanceModel:
         Training frames used (frames with a face).
     pose_points : tuple of int
         The points whose similarity is the pose (indices into the 468; ``mesh.pose_weights``).
+    shape_pose : (Ks, 4) float32 ndarray or None
+        The similarity the pose fit takes from each shape parameter (x, y shift in reference
+        pixels, log scale, rotation; :mod:`espace_live.learn.shape_pose`), learnt from the
+        takes; None: none is restored (models trained before it).
     """
 
     subset: np.ndarray
@@ -114,6 +118,7 @@ class AppearanceModel:
     texture_explained: tuple[float, float, float]
     n_frames: int
     pose_points: tuple[int, ...] = mesh.RIGID_468
+    shape_pose: np.ndarray | None = None
 
     @property
     def n_points(self) -> int:
@@ -137,6 +142,18 @@ class AppearanceModel:
     def K(self) -> int:
         """Length of y: Ks + 3·Kg."""
         return self.Ks + 3 * self.Kg
+
+    @cached_property
+    def delta_shape(self) -> np.ndarray:
+        """(2n, Ks) float32 reference-frame displacement per unit shape parameter, with the
+        pose change the expression brings (:func:`~espace_live.learn.shape_pose.delta_basis`).
+        """
+        from espace_live.learn.shape_pose import delta_basis
+
+        d = delta_basis(self.Ps, self.shape_pose, self.ref_shape,
+                        _pose_weights(self.n_points, self.pose_points))
+        d.setflags(write=False)
+        return d
 
     @cached_property
     def sampler(self) -> TextureSampler:
@@ -689,13 +706,14 @@ def delta_to_shape_texture(model: AppearanceModel, dy: np.ndarray) -> tuple[np.n
     Returns
     -------
     dx_ref : (n, 2) or (F, n, 2) float32 ndarray
-        Point displacements in the reference frame (map to the image by the pose's linear part).
+        Point displacements in the reference frame (map to the image by the pose's linear part),
+        with the pose change the shape change brings (:attr:`AppearanceModel.delta_shape`).
     dg : (P, 3) or (F, P, 3) float32 ndarray
         Texture change in gain-normalised units: divide by the face's :func:`texture_gain`,
         then add it to the face's own texture.
     """
     bs, bg, batch = _split(model, dy)
-    dx = (bs @ model.Ps.T).reshape(-1, model.n_points, 2)
+    dx = (bs @ model.delta_shape.T).reshape(-1, model.n_points, 2)
     dg = np.empty((len(bs), model.n_pixels, 3), dtype=np.float32)
     for c in range(3):
         dg[:, :, c] = bg[:, c] @ model.Pg[c].T
@@ -716,9 +734,14 @@ def decode(model: AppearanceModel, y: np.ndarray) -> tuple[np.ndarray, np.ndarra
         x, y in reference-frame pixels (map to the image by a pose).
     texture : (P, 3) or (F, P, 3) float32 ndarray
         RGB 0..255 (not clipped).
+
+    The shape is the normalised one (``x0 + Ps b``, what :func:`encode` reads): the pose
+    change a shape change brings is in :func:`delta_to_shape_texture` only.
     """
-    dx, dg = delta_to_shape_texture(model, y)
-    return dx + model.ref_shape, dg + model.g0
+    bs, _, batch = _split(model, y)
+    _, dg = delta_to_shape_texture(model, y)
+    dx = (bs @ model.Ps.T).reshape(-1, model.n_points, 2)
+    return (dx[0] if not batch else dx) + model.ref_shape, dg + model.g0
 
 
 def texture_residual(model: AppearanceModel, texture: np.ndarray) -> np.ndarray | float:
@@ -765,6 +788,7 @@ def truncate_appearance(model: AppearanceModel, *, shape_modes: int,
     keep_t = tv.sum(axis=1) / np.maximum(model.tex_var.sum(axis=1), 1e-30)
     return replace(
         model,
+        shape_pose=None,  # learnt for the full set of modes: learn it again for these
         Ps=np.ascontiguousarray(model.Ps[:, :ks]),
         shape_var=np.ascontiguousarray(sv),
         Pg=np.ascontiguousarray(model.Pg[:, :, :kg]),

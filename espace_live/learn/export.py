@@ -153,9 +153,11 @@ def build_decode_graph(
 ) -> onnx.ModelProto:
     """Appearance decode: y → shape and texture, and the linear parts alone.
 
-    Input ``y`` (K,); outputs ``shape`` (n, 2) (reference frame), ``texture`` (P, 3) (RGB,
-    unclipped), and ``shape_delta`` (n, 2), ``texture_delta`` (P, 3): the same without ``x0``
-    and ``g0`` — what a code change Δy does to a face's shape and to its own texture.
+    Input ``y`` (K,); outputs ``shape`` (n, 2) (reference frame, normalised), ``texture``
+    (P, 3) (RGB, unclipped), and ``shape_delta`` (n, 2), ``texture_delta`` (P, 3): what a code
+    change Δy does to a face's shape and to its own texture. ``shape_delta`` carries the pose
+    change the shape change brings (``AppearanceModel.delta_shape``), so it equals
+    ``shape − x0`` only for a model without ``shape_pose``.
     """
     n, p, ks, kg = model.n_points, model.n_pixels, model.Ks, model.Kg
     k = ks + 3 * kg
@@ -170,9 +172,21 @@ def build_decode_graph(
     axis0 = g.const("axis0", np.array([0], np.int64))
     ys = g.op("Slice", ["y", g.shape("s_lo", (0,)), g.shape("s_hi", (ks,)), axis0])
     yg = g.op("Slice", ["y", g.shape("g_lo", (ks,)), g.shape("g_hi", (k,)), axis0])
-    dx = g.op("MatMul", [g.op("Div", [ys, ws]), ps_t])
-    shape_delta = g.op("Reshape", [dx, g.shape("pts", (n, 2))])
-    shape = g.op("Add", [shape_delta, ref])
+    bs = g.op("Div", [ys, ws])
+    shape = g.op("Add", [g.op("Reshape", [g.op("MatMul", [bs, ps_t]), g.shape("pts", (n, 2))]),
+                         ref])
+    shape_delta = g.op("Sub", [shape, ref])
+    if model.shape_pose is not None:
+        # Plus the pose change: a = Lᵀ b, then its generators at the reference shape.
+        from espace_live.learn.appearance import _pose_weights
+        from espace_live.learn.shape_pose import generators
+
+        e, _ = generators(model.ref_shape, _pose_weights(n, model.pose_points))
+        lp = g.const("shape_pose", np.asarray(model.shape_pose, np.float32))
+        gen = g.const("pose_generators", e.reshape(4, 2 * n).astype(np.float32))
+        moved = g.op("MatMul", [g.op("MatMul", [bs, lp]), gen])
+        shape_delta = g.op("Add", [shape_delta,
+                                   g.op("Reshape", [moved, g.shape("pts_d", (n, 2))])])
     bg = g.op("Reshape", [g.op("Div", [yg, wg]), g.shape("bg_rows", (3, 1, kg))])
     dg = g.op("Reshape", [g.op("MatMul", [bg, pg_t]), g.shape("tex_rows", (3, p))])
     texture_delta = g.op("Transpose", [dg], perm=[1, 0])
