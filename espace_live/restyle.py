@@ -32,6 +32,7 @@ import numpy as np
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.control.state import Control, Mix
 from espace_live.errors import UsageError
+from espace_live.face import mesh
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
 from espace_live.face.warp import sample_texture
@@ -42,6 +43,7 @@ from espace_live.learn.appearance import (
     texture_gain,
 )
 from espace_live.learn.posture import RunningRest, head_similarity
+from espace_live.learn.shape_pose import head_poses
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.person import PersonCheck, person_check_for
@@ -78,10 +80,11 @@ CHECK_PERIOD = 5
 #: residual ratio went from 0.662 to 0.658 (an exponential smoothing of Δy that reached the
 #: same jitter lagged and cost 0.668; smoothing y inside the bundle did nothing).
 PREVIOUS_BUNDLE_WEIGHT = 0.5
-#: Then the change is smoothed over time, ``Δy ← a·Δy + (1 − a)·Δy(previous frame)``, with this
-#: ``a`` (a lag of (1 − a) / a ≈ 0.4 frame): on rabbit the jitter ratio went from 1.20 to 1.15
-#: and the residual ratio from 0.658 to 0.667.
-DELTA_SMOOTHING = 0.7
+#: (An exponential smoothing of Δy over time followed, ``a = 0.7``: on rabbit it took the jitter
+#: ratio from 1.20 to 1.15 for a residual ratio of 0.658 → 0.667. Once the restyle gave back the
+#: pose change an expression brings (learn.shape_pose), the change moves faster and the same
+#: smoothing lagged it: on hopper, six pairs of piper, it cost 0.465 against 0.434 without, for
+#: a jitter ratio of 1.32 against 1.35. It was taken out.)
 #: The change's gains of a model trained before they were learnt (its texture change was
 #: carried at half strength, docs/method.md).
 LEGACY_GAINS = {"shape_gain": 1.0, "texture_gain": 0.5}
@@ -258,8 +261,6 @@ class Restyler:
         self._ahead_source = np.zeros(len(self.styles), np.float32)
         self._ahead_for = -1
         self._emitted = 0
-        self._last_dy = np.zeros(m.K, np.float32)
-        self._last_dy_for = -1
         self._tex = np.zeros((m.appearance.n_pixels, 3), np.float32)
         gains = m.manifest.get("restyle", LEGACY_GAINS)
         self._gain = np.ones(m.K, np.float32)  # the posture block's change is carried as is
@@ -267,6 +268,7 @@ class Restyler:
         self._gain[: m.appearance.Ks] = np.float32(gains["shape_gain"])
         # The head's posture about its running rest, when the model carries it (DESIGN §1).
         self._rest = RunningRest(m.posture) if m.posture is not None else None
+        self._pose_weights = mesh.pose_weights(m.appearance.pose_points)
         self.control = Control(self.styles, target=self.target, source=self.source,
                                strength=self.strength)
 
@@ -338,7 +340,11 @@ class Restyler:
             x, entry.pose = normalise(app, fit.points)
             entry.y = encode_normalised(app, x, tex)
             if self._rest is not None:
-                posture = self._rest.update(entry.pose) * self.model.posture_weight
+                head = entry.pose
+                if app.shape_pose is not None:  # the head's own pose, as the trainer measured
+                    head = head_poses(entry.pose, entry.y[: app.Ks] / app.ws, app.shape_pose,
+                                      app.ref_shape, self._pose_weights)
+                posture = self._rest.update(head) * self.model.posture_weight
                 entry.y = np.concatenate([entry.y, posture.astype(np.float32)])
             entry.gain = float(texture_gain(app, tex))
         self._entries.append(entry)
@@ -581,19 +587,13 @@ class Restyler:
 
     def _averaged(self, delta: np.ndarray, slot: int, source: np.ndarray) -> np.ndarray:
         """Δy of the frame in ``slot`` (after ``strength``): averaged with the previous
-        bundle's prediction for it when that bundle ended on this frame with the same source,
-        then smoothed with the previous frame's Δy (both only across consecutive restyled
-        frames with the same source)."""
+        bundle's prediction for it when that bundle ended on this frame with the same source
+        (only across consecutive restyled frames with the same source)."""
         dy = delta[slot] * np.float32(self.strength)
         same = np.array_equal(self._ahead_source, source)
         if self._ahead_for == self._emitted and same:
             w = np.float32(PREVIOUS_BUNDLE_WEIGHT)
             dy = dy * (1 - w) + self._ahead * (w * np.float32(self.strength))
-        if self._last_dy_for == self._emitted and same:
-            a = np.float32(DELTA_SMOOTHING)
-            dy = dy * a + self._last_dy * (1 - a)
-        np.copyto(self._last_dy, dy)
-        self._last_dy_for = self._emitted + 1
         np.copyto(self._ahead_source, source)
         if slot + 1 < self.bundle:
             np.copyto(self._ahead, delta[slot + 1])

@@ -33,8 +33,8 @@ from espace_live.learn.appearance import (
     recode,
     truncate_appearance,
 )
-from espace_live.learn.posture import posture_frame, take_postures
-from espace_live.learn.shape_pose import fit_shape_pose
+from espace_live.learn.posture import posture_frame, training_postures
+from espace_live.learn.shape_pose import fit_shape_pose, head_poses
 from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -116,12 +116,12 @@ class TrainOptions:
     max_texture_modes: int = 16
     #: Learn the change's gain per block (shape, texture) by cross-validation; False: 1.
     learn_gains: bool = True
-    #: Whether y carries the head's posture (DESIGN §1); None lets the validation decide. Off
-    #: by default: on synthetic takes each take's own camera motion dominates the postures the
-    #: validation sees, so it chose posture on every actor, and the head motion it then predicted
-    #: cost the actor whose styles keep the head still (hopper, neutral → happy: 0.56 → 0.92;
-    #: docs/method.md, "Head posture").
-    posture: bool | None = False
+    #: Whether y carries the head's posture (DESIGN §1); None (the default) lets the validation
+    #: decide. The posture is predicted, never read: the content estimate ignores its rows, and
+    #: the training postures are the head's own pose (the expression's share is the shape's:
+    #: learn.shape_pose) about a centred 0.5 s mean, which leaves a drifting camera out
+    #: (docs/method.md, "Head posture, predicted and not read").
+    posture: bool | None = None
     #: Learn the similarity the pose fit takes from each expression and give it back in the
     #: restyle (:mod:`espace_live.learn.shape_pose`; docs/method.md, "The pose an expression
     #: moves"). False: the shape change is synthesised through the input's pose alone.
@@ -351,6 +351,22 @@ def _identity_frames(takes: list[TakeData], *,
                 yield frame.image, data.points[i]
 
 
+def _shape_pose(app: AppearanceModel, data: list[TakeData],
+                take_poses: list[np.ndarray]) -> np.ndarray:
+    """L of :func:`~espace_live.learn.shape_pose.fit_shape_pose` from the takes' codes."""
+    return fit_shape_pose([d.codes[:, : app.Ks] / app.ws for d in data], take_poses,
+                          app.ref_shape, mesh.pose_weights(app.pose_points),
+                          fps=[d.fps for d in data])
+
+
+def _head(app: AppearanceModel, d: TakeData, poses: np.ndarray) -> np.ndarray:
+    """A take's poses, the expression's share taken out when the model knows it."""
+    if app.shape_pose is None:
+        return poses
+    return head_poses(poses, d.codes[:, : app.Ks] / app.ws, app.shape_pose, app.ref_shape,
+                      mesh.pose_weights(app.pose_points))
+
+
 def train(
     takes: Sequence[Take],
     out_dir: str | Path,
@@ -452,11 +468,20 @@ def train(
     # The head's posture per frame (learn.posture), aligned like the codes.
     frame = posture_frame(app)
     starts_of = np.cumsum([0] + [d.n_frames for d in data])
-    take_post = [take_postures(fit.poses[a:b], frame)
-                 for a, b in itertools.pairwise(starts_of)]
-    postures = [align.columns_for_reference(paths[d.take.style], post, ref.n_frames)
-                for d, post in zip(data, take_post, strict=True)]
-    post_cols = np.stack(postures)  # (S, C, 4)
+    take_poses = [fit.poses[a:b] for a, b in itertools.pairwise(starts_of)]
+
+    def postures_of(model: AppearanceModel) -> tuple[list[np.ndarray], np.ndarray]:
+        # With the pose change learnt from the shape, from the head's own pose (the
+        # expression's share is the shape's already: learn.shape_pose.head_poses).
+        if opts.pose_from_shape:
+            model = replace(model, shape_pose=_shape_pose(model, data, take_poses))
+        posts = [training_postures(_head(model, d, poses), frame, fps=d.fps)
+                 for d, poses in zip(data, take_poses, strict=True)]
+        cols = [align.columns_for_reference(paths[d.take.style], post, ref.n_frames)
+                for d, post in zip(data, posts, strict=True)]
+        return posts, np.stack(cols)  # (S, C, 4)
+
+    take_post, post_cols = postures_of(app)
 
     t0 = time.perf_counter()
     say("choosing the model's capacity")
@@ -471,10 +496,9 @@ def train(
         for d in data:
             d.codes = recode(full, app, d.codes)
     if opts.pose_from_shape:
-        app = replace(app, shape_pose=fit_shape_pose(
-            [d.codes[:, : app.Ks] / app.ws for d in data],
-            [fit.poses[a:b] for a, b in itertools.pairwise(starts_of)],
-            app.ref_shape, mesh.pose_weights(app.pose_points), fps=[d.fps for d in data]))
+        app = replace(app, shape_pose=_shape_pose(app, data, take_poses))
+        if cap.posture_weight > 0:
+            take_post, post_cols = postures_of(app)
     gains = ((choice.shape_gain, choice.texture_gain)
              if choice is not None and opts.learn_gains else (1.0, 1.0))
     posture = None
@@ -492,7 +516,11 @@ def train(
     j = cap.content_dim
     if y3.shape[1] < j:
         raise UsageError(f"only {y3.shape[1]} bundles for --content-dim {j}: record longer takes")
-    asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=cap.ridge)
+    k_frame = columns.shape[2]
+    # The content is read from the shape and texture only; the posture block is predicted.
+    observed = (np.tile(np.arange(k_frame) < app.K, opts.bundle) if posture is not None
+                else None)
+    asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=cap.ridge, observed=observed)
     sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
     auto = fit_auto_style(y3, dim=min(j, y3.shape[1] - 1))
     mean_y = np.stack([np.nanmean(d.codes, axis=0) for d in data]).astype(np.float32)

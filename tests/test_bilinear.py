@@ -272,3 +272,12 @@ def test_ridge_pinv_is_the_pinv_at_zero_and_damps_small_directions() -> None:
     one = np.array([1.0, 0.0])
     d = bl.restyle_delta(model, y, source_weights=one, target_weights=one)
     assert np.abs(d).max() == 0
+
+
+def test_ridge_pinv_reads_only_the_observed_rows() -> None:
+    w = np.random.default_rng(11).normal(size=(12, 4))
+    observed = np.arange(12) % 4 != 3  # every fourth row predicted, never read
+    r = bl.ridge_pinv(w, ridge=0.15, observed=observed)
+    assert r.shape == (4, 12)
+    assert np.all(r[:, ~observed] == 0.0)
+    np.testing.assert_allclose(r[:, observed], bl.ridge_pinv(w[observed], ridge=0.15))

@@ -12,6 +12,7 @@ from espace_live.learn.posture import (
     posture_codes,
     rest_of,
     take_postures,
+    training_postures,
 )
 
 FRAME = PostureFrame(point=(50.0, 40.0), iod=60.0)
@@ -71,3 +72,29 @@ def test_running_rest_matches_take_postures() -> None:
                       for _ in range(40)])
     live = RunningRest(FRAME)
     assert np.allclose(np.stack([live.update(p) for p in poses]), take_postures(poses, FRAME))
+
+
+def test_training_postures_take_a_slow_camera_out_and_keep_the_nods() -> None:
+    fps = 30.0
+    t = np.arange(450) / fps
+    # A camera swaying 40 px at 0.3 Hz (what a causal running rest keeps most of), and nods of
+    # 6 px at 3 Hz (a stressed syllable's).
+    sway = 40.0 * np.sin(2 * np.pi * 0.3 * t)
+    nod = 6.0 * np.sin(2 * np.pi * 3.0 * t)
+    poses = np.stack([_pose(2.0, 0.0, 100.0 + sway[i], 80.0 + nod[i]) for i in range(len(t))])
+    post = training_postures(poses, FRAME, fps=fps)
+    iod_px = 2.0 * FRAME.iod
+    inner = slice(30, -30)
+    assert np.abs(post[inner, 2]).max() < 0.06 * 40.0 / iod_px  # the sway: under 6 % is left
+    causal = take_postures(poses, FRAME)
+    assert np.abs(causal[inner, 2]).max() > 0.5 * 40.0 / iod_px  # the running rest keeps it
+    corr = np.corrcoef(post[inner, 3], nod[inner])[0, 1]
+    assert corr > 0.95 and np.std(post[inner, 3]) > 0.6 * np.std(nod / iod_px)
+
+
+def test_training_postures_leave_faceless_frames_out() -> None:
+    poses = np.stack([_pose(2.0, 0.0, 100.0 + i, 80.0) for i in range(40)])
+    poses[20] = np.nan
+    post = training_postures(poses, FRAME, fps=30.0)
+    assert np.isnan(post[20]).all()
+    assert np.isfinite(post[:20]).all() and np.isfinite(post[21:]).all()

@@ -227,13 +227,12 @@ def test_the_eigen_tracker_follows_alone_between_the_landmarkers_checks(
     assert max(errs) < 0.06
 
 
-def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
+def test_each_change_averages_the_two_bundles_that_saw_its_frame(
     model: Any, frames: list[Frame]
 ) -> None:
-    from espace_live.restyle import DELTA_SMOOTHING as A
     from espace_live.restyle import PREVIOUS_BUNDLE_WEIGHT as W
 
-    assert 0 < W < 1 and 0 < A <= 1
+    assert 0 < W < 1
 
     deltas: list[np.ndarray] = []
     real = type(model).restyle
@@ -259,18 +258,15 @@ def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
     order = sorted(got)
     assert len(order) == len(deltas) >= 10
     slot = r.bundle - 1 - r.lookahead
-    previous = None
     for k, i in enumerate(order):
         own = 0.8 * deltas[k][slot]
         if k and order[k - 1] == i - 1:
             want = (1 - W) * own + W * 0.8 * deltas[k - 1][slot + 1]
-            want = A * want + (1 - A) * previous
         else:
             want = own  # the first restyled frame: no earlier bundle saw it
-        # The model's learnt gains (manifest "restyle") scale the smoothed change per block.
+        # The model's learnt gains (manifest "restyle") scale the change per block.
         np.testing.assert_allclose(got[i], want * r._gain, rtol=1e-4, atol=1e-5)
-        previous = want
-    # Causal (no look-ahead): no bundle but the frame's own predicts it; then the smoothing.
+    # Causal (no look-ahead): no bundle but the frame's own predicts it, as it is.
     deltas.clear()
     got.clear()
     r0 = Restyler(model, style="neutral", source_style="happy", lookahead=0, delta_hook=seen)
@@ -279,11 +275,6 @@ def test_each_change_averages_the_two_bundles_that_saw_its_frame_then_smooths(
         _run(r0, frames[:12])
     finally:
         object.__delattr__(model, "restyle")
-    previous, last = None, -2
     for k, i in enumerate(sorted(got)):
         want = deltas[k][r0.bundle - 1]
-        if previous is not None and i == last + 1:
-            want = A * want + (1 - A) * previous
-        last = i
         np.testing.assert_allclose(got[i], want * r0._gain, rtol=1e-4, atol=1e-5)
-        previous = want

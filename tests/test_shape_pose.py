@@ -12,6 +12,7 @@ from espace_live.learn.shape_pose import (
     delta_basis,
     fit_shape_pose,
     generators,
+    head_poses,
     pose_params,
 )
 from espace_live.model import load_model
@@ -137,3 +138,23 @@ def test_too_few_frames_is_a_usage_error(ref):
     poses = [np.tile(np.eye(2, 3), (20, 1, 1))]
     with pytest.raises(UsageError, match="too few frames"):
         fit_shape_pose(codes, poses, ref, _weights(), fps=[FPS])
+
+
+def test_head_poses_take_the_expressions_share_out(ref):
+    w = _weights()
+    _, centre = generators(ref, w)
+    lp = np.eye(4, dtype=np.float32)  # b = a: each parameter one of the similarity's own
+    a = np.array([[1.5, -2.0, 0.03, 0.02], [0.0, 0.0, 0.0, 0.0]])
+    cam = _camera(2, np.random.default_rng(3))
+    # The pose fit sees the camera after the expression's similarity S(a) in the reference frame.
+    s = np.exp(a[:, 2])
+    sa = np.zeros((2, 2, 3))
+    sa[:, 0, 0], sa[:, 0, 1] = s * np.cos(a[:, 3]), -s * np.sin(a[:, 3])
+    sa[:, 1, 0], sa[:, 1, 1] = s * np.sin(a[:, 3]), s * np.cos(a[:, 3])
+    sa[:, :, 2] = centre + a[:, :2] - np.einsum("fij,j->fi", sa[:, :, :2], centre)
+    seen = np.empty_like(cam)
+    seen[:, :, :2] = cam[:, :, :2] @ sa[:, :, :2]
+    seen[:, :, 2] = np.einsum("fij,fj->fi", cam[:, :, :2], sa[:, :, 2]) + cam[:, :, 2]
+    got = head_poses(seen, a, lp, ref, w)
+    np.testing.assert_allclose(got, cam, atol=1e-9)
+    np.testing.assert_allclose(head_poses(seen[0], a[0], lp, ref, w), cam[0], atol=1e-9)

@@ -129,7 +129,7 @@ class AsymmetricModel:
         return int(self.W.shape[2])
 
 
-def ridge_pinv(w: np.ndarray, *, ridge: float) -> np.ndarray:
+def ridge_pinv(w: np.ndarray, *, ridge: float, observed: np.ndarray | None = None) -> np.ndarray:
     """``(WᵀW + λI)⁻¹Wᵀ`` with ``λ = (ridge·σ_max(W))²``; ``ridge`` 0 is the pseudo-inverse.
 
     Parameters
@@ -137,7 +137,15 @@ def ridge_pinv(w: np.ndarray, *, ridge: float) -> np.ndarray:
     w : (K, J) ndarray
     ridge : float
         Regularisation relative to W's largest singular value.
+    observed : (K,) bool ndarray, optional
+        The rows the content is read from; the others (the head's posture: predicted, not
+        read) get zero columns.
     """
+    if observed is not None:
+        keep = np.asarray(observed, bool)
+        out = np.zeros((w.shape[1], w.shape[0]))
+        out[:, keep] = ridge_pinv(w[keep], ridge=ridge)
+        return out
     if ridge <= 0:
         return np.linalg.pinv(w)
     u, sv, vh = np.linalg.svd(w, full_matrices=False)
@@ -145,7 +153,8 @@ def ridge_pinv(w: np.ndarray, *, ridge: float) -> np.ndarray:
     return (vh.T * (sv / (sv * sv + lam))) @ u.T
 
 
-def fit_asymmetric(y3: np.ndarray, *, content_dim: int, ridge: float = 0.0) -> AsymmetricModel:
+def fit_asymmetric(y3: np.ndarray, *, content_dim: int, ridge: float = 0.0,
+                   observed: np.ndarray | None = None) -> AsymmetricModel:
     """Fit the asymmetric bilinear model: ``SVD(Y) = UΣVᵀ``, ``W = (UΣ)[:, :J]``, ``B = Vᵀ[:J]``.
 
     Parameters
@@ -158,6 +167,8 @@ def fit_asymmetric(y3: np.ndarray, *, content_dim: int, ridge: float = 0.0) -> A
         Regularises each style's inverse (:func:`ridge_pinv`; 0 is eq. 12's pseudo-inverse).
         A style block Wˢ is not orthogonal; its small singular values amplify whatever part of
         a new observation the training content did not span, and the content estimate blows up.
+    observed : (K,) bool ndarray, optional
+        The rows of a column the content estimate reads (:func:`ridge_pinv`); default all.
 
     Returns
     -------
@@ -179,7 +190,7 @@ def fit_asymmetric(y3: np.ndarray, *, content_dim: int, ridge: float = 0.0) -> A
         raise UsageError(f"content dimension {j} exceeds the stacked column length {s * k}")
     u, sv, vh = np.linalg.svd(stack(y3), full_matrices=False)
     w = (u[:, :j] * sv[:j]).reshape(s, k, j)
-    pinv = np.stack([ridge_pinv(w[i], ridge=ridge) for i in range(s)])
+    pinv = np.stack([ridge_pinv(w[i], ridge=ridge, observed=observed) for i in range(s)])
     return AsymmetricModel(W=w, B=vh[:j].copy(), W_pinv=pinv, singular_values=sv)
 
 

@@ -183,6 +183,8 @@ def choose_capacity(
         sums = {cand: np.zeros((4, blocks)) for cand in cands}  # cross, pred², den, usable
         usable = {cand: True for cand in cands}
         rows_sl = slice(slot * k, (slot + 1) * k)
+        # The content is read from the shape and texture rows only: the posture is predicted.
+        observed = np.tile(np.arange(k) < kt, m) if k > kt else None
         j_max = max(cand.content_dim for cand in cands)
         for test, train in folds:
             ytr = yb[:, train].transpose(0, 2, 1).reshape(s * m * k, len(train))
@@ -199,7 +201,8 @@ def choose_capacity(
                 w = w_all[:, :j].reshape(s, m * k, j)
                 acc = sums[cand]
                 for a in range(s):
-                    content = ridge_pinv(w[a], ridge=cand.ridge) @ yb[a, test].T  # (J, N)
+                    content = ridge_pinv(w[a], ridge=cand.ridge,
+                                         observed=observed) @ yb[a, test].T  # (J, N)
                     for b in range(s):
                         if a == b:
                             continue

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from espace_live.learn.appearance import AppearanceModel
+from espace_live.learn.shape_pose import high_pass, runs
 
-__all__ = ["POSTURE_DIMS", "PostureFrame", "RunningRest", "head_similarity", "posture_codes",
-           "posture_frame", "rest_of", "take_postures"]
+__all__ = ["POSTURE_DIMS", "TRAINING_HIGH_PASS_S", "PostureFrame", "RunningRest", "head_similarity",
+           "posture_codes", "posture_frame", "rest_of", "take_postures", "training_postures"]
 
 #: log scale, rotation (radians), x and y (IOD).
 POSTURE_DIMS = 4
@@ -108,6 +109,29 @@ def head_similarity(delta: np.ndarray, pose: np.ndarray, frame: PostureFrame) ->
     out = np.empty((2, 3))
     out[:, :2] = r
     out[:, 2] = centre + shift - r @ centre
+    return out
+
+
+#: The training postures' high-pass (seconds): a take's posture is its head pose about a centred
+#: moving mean over this window. A camera (or a head) that drifts below ≈ 0.4 Hz leaves ≈ 4 %
+#: of its motion in it, against ≈ 70 % in a causal 0.5 s running rest — which on the synthetic
+#: takes left a camera's motion several times the style's own in every training posture.
+TRAINING_HIGH_PASS_S = 0.5
+
+
+def training_postures(poses: np.ndarray, frame: PostureFrame, *, fps: float,
+                      high_pass_s: float = TRAINING_HIGH_PASS_S) -> np.ndarray:
+    """(T, 4) postures of a take's (T, 2, 3) poses for training: about the take's mean, minus
+    their centred moving mean over ``high_pass_s`` (NaN where a frame has no pose; each run of
+    frames with a face on its own). Only predicted, never read at run time (the content
+    estimate ignores the posture block), so it need not be causal."""
+    p = np.asarray(poses, np.float64)
+    out = np.full((len(p), POSTURE_DIMS), np.nan)
+    valid = np.asarray(np.isfinite(p).all(axis=(1, 2)))
+    window = max(3, round(high_pass_s * float(fps)))
+    for lo, hi in runs(valid):
+        codes = posture_codes(p[lo:hi], rest_of(p[lo:hi], frame), frame)
+        out[lo:hi] = high_pass(codes, min(window, hi - lo))
     return out
 
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from espace_live.errors import UsageError
 
-__all__ = ["HIGH_PASS_S", "RIDGE", "delta_basis", "fit_shape_pose", "generators", "pose_params"]
+__all__ = ["HIGH_PASS_S", "RIDGE", "delta_basis", "fit_shape_pose", "generators", "head_poses",
+           "high_pass", "pose_params", "runs"]
 
 #: The high-pass window (seconds) that takes the camera's slow motion out of a take's poses
 #: before the regression. Measured on the tuning actors with ground-truth points: 0.3, 0.5 and
@@ -85,7 +86,7 @@ def pose_params(poses: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return out
 
 
-def _high_pass(v: np.ndarray, window: int) -> np.ndarray:
+def high_pass(v: np.ndarray, window: int) -> np.ndarray:
     """``v`` minus its centred moving average over ``window`` frames (edges repeated)."""
     lo, hi = window // 2, window - 1 - window // 2
     pad = np.pad(v, ((lo, hi), (0, 0)), mode="edge")
@@ -93,7 +94,7 @@ def _high_pass(v: np.ndarray, window: int) -> np.ndarray:
     return v - (c[window:] - c[:-window]) / window
 
 
-def _runs(valid: np.ndarray) -> list[tuple[int, int]]:
+def runs(valid: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) of each run of True."""
     edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
@@ -147,15 +148,15 @@ def fit_shape_pose(
         p = np.asarray(p, np.float64)
         window = max(3, round(high_pass_s * float(rate)))
         valid = np.isfinite(b).all(axis=1) & np.isfinite(p).all(axis=(1, 2))
-        for lo, hi in _runs(valid):
+        for lo, hi in runs(valid):
             if hi - lo < 2 * window:
                 continue  # too short to tell the camera from the face
             prm = pose_params(p[lo:hi], centre)
-            hp = _high_pass(prm, window)
+            hp = high_pass(prm, window)
             # The image-pixel shift back into reference pixels by each frame's own pose.
             inv = np.linalg.inv(p[lo:hi, :, :2])
             hp[:, :2] = np.einsum("fij,fj->fi", inv, hp[:, :2])
-            xs.append(_high_pass(b[lo:hi], window))
+            xs.append(high_pass(b[lo:hi], window))
             ys.append(hp)
     ks = np.asarray(codes[0]).shape[1]
     if not xs or sum(len(x) for x in xs) < 4 * ks:
@@ -177,3 +178,43 @@ def delta_basis(ps: np.ndarray, shape_pose: np.ndarray | None, ref_shape: np.nda
     flat = e.reshape(4, -1).T  # (2n, 4)
     return (np.asarray(ps, np.float64) + flat @ np.asarray(shape_pose, np.float64).T).astype(
         np.float32)
+
+
+def head_poses(poses: np.ndarray, codes: np.ndarray, shape_pose: np.ndarray,
+               ref_shape: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The poses with the similarity the expression brought taken out: the head's own.
+
+    Parameters
+    ----------
+    poses : (F, 2, 3) or (2, 3) ndarray
+        Similarities reference → image, as the pose fit gave them.
+    codes : (F, Ks) or (Ks,) ndarray
+        The frames' shape parameters b.
+    shape_pose : (Ks, 4) ndarray
+        L (:func:`fit_shape_pose`).
+    ref_shape, weights
+        As :func:`generators`.
+
+    Returns
+    -------
+    ndarray, the shape of ``poses``
+        ``P ∘ S(a)⁻¹`` with ``S(a)`` the reference-frame similarity of ``a = Lᵀ b`` about the pose
+        points' centre (what the head posture is measured from, so that a posture does not carry
+        the expression's share a second time).
+    """
+    p = np.asarray(poses, np.float64)
+    single = p.ndim == 2
+    p = p.reshape(-1, 2, 3)
+    a = np.asarray(codes, np.float64).reshape(len(p), -1) @ np.asarray(shape_pose, np.float64)
+    _, centre = generators(ref_shape, weights)
+    k = np.exp(-a[:, 2])
+    cos, sin = k * np.cos(-a[:, 3]), k * np.sin(-a[:, 3])
+    inv = np.empty((len(p), 2, 3))
+    inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 0], inv[:, 1, 1] = cos, -sin, sin, cos
+    # S(a): x → c + s·R(x − c) + t, so S(a)⁻¹: x → c + R⁻¹(x − c − t)/s.
+    shifted = centre[None] + a[:, :2]
+    inv[:, :, 2] = centre[None] - np.einsum("fij,fj->fi", inv[:, :, :2], shifted)
+    out = np.empty_like(p)
+    out[:, :, :2] = p[:, :, :2] @ inv[:, :, :2]
+    out[:, :, 2] = np.einsum("fij,fj->fi", p[:, :, :2], inv[:, :, 2]) + p[:, :, 2]
+    return out[0] if single else out
