@@ -130,7 +130,9 @@ class TrainOptions:
     #: Rounds of refining the training points with the eigen-tracker (docs/method.md, "Training
     #: points"): fit the appearance model, fit it back to every training frame from the
     #: landmarker's points, refit on the fitted points. 0 trains on the landmarker's points.
-    refine: int = 3
+    #: One round since 2026-12-17: on the tuning actors three rounds let the points drift (on
+    #: the large dim face the third round's fits lost the face: median residual 2.8 → 13.9).
+    refine: int = 1
     #: Texture modes per channel of the refining fit (:func:`refine_points`).
     refine_texture_modes: int = 0
 
