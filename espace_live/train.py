@@ -524,7 +524,11 @@ def train(
                 else None)
     asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=cap.ridge, observed=observed)
     sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
-    auto = fit_auto_style(y3, dim=min(j, y3.shape[1] - 1))
+    # The style is told by the shape and texture too: the posture rows are zero in every
+    # style's subspace, so a live bundle's posture (measured causally, not as in training)
+    # adds the same to every style's residual.
+    auto = fit_auto_style(y3 if observed is None else y3 * observed,
+                          dim=min(j, y3.shape[1] - 1))
     mean_y = np.stack([np.nanmean(d.codes, axis=0) for d in data]).astype(np.float32)
     timings["bilinear_s"] = time.perf_counter() - t0
 

@@ -27,6 +27,22 @@ def frames(test_clip: Path) -> list[Frame]:
     return [Frame(img, i, None, i) for i, img in enumerate(decode_frames(test_clip))]
 
 
+def _near(model: Any, points: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(H, W) bool: where the restyle may change pixels: the hull of ``points`` (x, y) and
+    30 px round it (DESIGN §3.5's mask, 5 + 25 px), and for a model that moves the head the
+    synthesis's head ring besides (``synthesis.HEAD_MARGIN`` of the face's size)."""
+    from espace_live.face import mesh as face_mesh
+    from espace_live.synthesis import HEAD_MARGIN
+
+    mask = np.zeros(shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(points.astype(np.float32)).astype(np.int32), 1)
+    radius = 30
+    if model.posture is not None:
+        oval = points[-468:][face_mesh.REGIONS["face_oval"]]
+        radius += int(np.ceil(HEAD_MARGIN * float(np.ptp(oval, axis=0).max())))
+    return cv2.dilate(mask, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
+
+
 def _run(r: Restyler, frames: list[Frame]) -> list[Frame]:
     out: list[Frame] = []
     for f in frames:
@@ -62,10 +78,7 @@ def test_background_is_untouched(model: Any, frames: list[Frame], test_clip: Pat
     out = _run(Restyler(model, style="neutral", source_style="happy"), frames)
     changed = 0
     for i, (o, f) in enumerate(zip(out, frames, strict=True)):
-        mask = np.zeros(f.image.shape[:2], np.uint8)
-        pts = np.vstack([source[i], truth[i]]).astype(np.float32)
-        cv2.fillConvexPoly(mask, cv2.convexHull(pts).astype(np.int32), 1)
-        near = cv2.dilate(mask, np.ones((61, 61), np.uint8)) > 0  # the mask, 5 + 25 px around
+        near = _near(model, np.vstack([truth[i], source[i]]), f.image.shape)
         assert np.array_equal(o.image[~near], f.image[~near]), i
         changed += int(not np.array_equal(o.image, f.image))
     assert changed > len(frames) // 2
@@ -156,9 +169,7 @@ def test_with_two_faces_the_other_person_is_untouched(
     actor = side["landmarks"]
     restyled = 0
     for i, (o, f) in enumerate(zip(out, frames, strict=True)):
-        mask = np.zeros(f.image.shape[:2], np.uint8)
-        cv2.fillConvexPoly(mask, cv2.convexHull(actor[i].astype(np.float32)).astype(np.int32), 1)
-        near_actor = cv2.dilate(mask, np.ones((61, 61), np.uint8)) > 0
+        near_actor = _near(model, actor[i], f.image.shape)
         assert np.array_equal(o.image[~near_actor], f.image[~near_actor]), i
         restyled += int(not np.array_equal(o.image, f.image))
     assert restyled > len(frames) // 2  # the actor, not the cameraman, was restyled
