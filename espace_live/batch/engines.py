@@ -120,7 +120,11 @@ class LocalEngine:
             return
         if cancel:
             processes = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
+            # On Ctrl-C the workers may be gone already: a pipe to them that breaks while the
+            # pool stops must not replace the interrupt (it read as "the reader went away",
+            # exit 0, on a loaded machine).
+            with contextlib.suppress(OSError):
+                pool.shutdown(wait=False, cancel_futures=True)
             for proc in processes:
                 proc.terminate()
             for proc in processes:
