@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--content-dim", type=_int_range(1, 400), default=None,
                        help="J (default: chosen by cross-validation)")
     train.add_argument("--style-dim", type=_int_range(1, 64), default=None, metavar="I")
-    train.add_argument("--posture", choices=("off", "on", "auto"), default="auto",
+    train.add_argument("--posture", choices=("off", "on", "auto"), default="off",
                        help="carry the head's posture in the model (auto: by validation)")
     train.add_argument("--bundle", type=_int_range(1, 15), default=3)
     train.add_argument("--debug", action="store_true")

@@ -13,6 +13,7 @@ graphs, arrays and manifest are byte-identical with or without sidecars.
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -116,12 +117,14 @@ class TrainOptions:
     max_texture_modes: int = 16
     #: Learn the change's gain per block (shape, texture) by cross-validation; False: 1.
     learn_gains: bool = True
-    #: Whether y carries the head's posture (DESIGN §1); None (the default) lets the validation
-    #: decide. The posture is predicted, never read: the content estimate ignores its rows, and
-    #: the training postures are the head's own pose (the expression's share is the shape's:
-    #: learn.shape_pose) about a centred 0.5 s mean, which leaves a drifting camera out
-    #: (docs/method.md, "Head posture, predicted and not read").
-    posture: bool | None = None
+    #: Whether y carries the head's posture (DESIGN §1); None lets the validation decide. The
+    #: posture is predicted, never read: the content estimate ignores its rows, and the training
+    #: postures are the head's own pose (the expression's share is the shape's:
+    #: learn.shape_pose) about a centred 0.5 s mean (docs/method.md, "Head posture, predicted
+    #: and not read"). Off by default: the validated prediction explains at most 8 % of the
+    #: held-out head motion on any actor (posture error 0.92–0.96), and on an actor whose head
+    #: keeps still the validation still chose it, moving the background by up to 68 levels.
+    posture: bool | None = False
     #: Learn the similarity the pose fit takes from each expression and give it back in the
     #: restyle (:mod:`espace_live.learn.shape_pose`; docs/method.md, "The pose an expression
     #: moves"). False: the shape change is synthesised through the input's pose alone.
@@ -337,11 +340,15 @@ def _capacity_stats(choice: capacity.CapacityChoice | None) -> dict[str, Any]:
     if choice is None:
         return {"validated": False}
     keys = ("shape_modes", "texture_modes", "content_dim", "ridge", "posture_weight", "error",
-            "shape_gain", "texture_gain")
+            "shape_gain", "texture_gain", "posture_error")
+
+    def row(r: dict[str, Any]) -> dict[str, Any]:
+        return {k: (round(r[k], 5) if isinstance(r[k], float) and math.isfinite(r[k])
+                    else None if isinstance(r[k], float) else r[k]) for k in keys}
+
     return {"validated": True, "error": round(choice.error, 5),
             "candidates": len(choice.curve),
-            "curve": [{k: (round(r[k], 5) if isinstance(r[k], float) else r[k]) for k in keys}
-                      for r in choice.curve[:12]]}
+            "curve": [row(r) for r in choice.curve[:12]]}
 
 
 def _identity_frames(takes: list[TakeData], *,

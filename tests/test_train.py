@@ -157,9 +157,7 @@ def test_the_model_records_its_validated_capacity_and_gains(trained: tuple[Path,
     assert [r["error"] for r in cap["curve"]] == sorted(r["error"] for r in cap["curve"])
     gains = model.manifest["restyle"]
     assert 0.0 <= gains["shape_gain"] <= 2.0 and 0.0 <= gains["texture_gain"] <= 2.0
-    # The validation decided the posture block (auto by default), and the model is what it chose.
-    assert (model.posture is None) == (best["posture_weight"] == 0.0)
-    assert (model.K == model.appearance.K) == (model.posture is None)
+    assert model.posture is None and model.K == model.appearance.K  # posture is off by default
     # The pose change each shape mode brings was learnt (learn.shape_pose) and stored.
     lp = model.appearance.shape_pose
     assert lp is not None and lp.shape == (model.appearance.Ks, 4) and np.isfinite(lp).all()
