@@ -88,11 +88,12 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(
     library: Path, tmp_path: Path, cli_env: dict[str, str]
 ) -> None:
     # Restyling faceless clips is slow enough (the detector searches every frame) to be
-    # interrupted part-way.
+    # interrupted part-way: long enough that each file takes seconds (120 frames took 0.3 s
+    # a file, and the whole batch could end between two looks for a part file).
     big = tmp_path / "big"
     big.mkdir()
     for i in range(4):
-        write_test_clip(big / f"long{i}.mp4", size=(96, 64), fps=10, frames=120)
+        write_test_clip(big / f"long{i}.mp4", size=(96, 64), fps=10, frames=900)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "espace_live", "batch", str(big), "-o", str(out),
            "--workers", "1", "--segment", "0"]
