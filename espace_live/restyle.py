@@ -32,7 +32,6 @@ import numpy as np
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.control.state import Control, Mix
 from espace_live.errors import UsageError
-from espace_live.face import mesh
 from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
 from espace_live.face.warp import sample_texture
@@ -43,7 +42,7 @@ from espace_live.learn.appearance import (
     texture_gain,
 )
 from espace_live.learn.posture import RunningRest, head_similarity
-from espace_live.learn.shape_pose import head_poses
+from espace_live.learn.shape_pose import model_head_poses
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.person import PersonCheck, person_check_for
@@ -80,11 +79,6 @@ CHECK_PERIOD = 5
 #: residual ratio went from 0.662 to 0.658 (an exponential smoothing of Δy that reached the
 #: same jitter lagged and cost 0.668; smoothing y inside the bundle did nothing).
 PREVIOUS_BUNDLE_WEIGHT = 0.5
-#: (An exponential smoothing of Δy over time followed, ``a = 0.7``: on rabbit it took the jitter
-#: ratio from 1.20 to 1.15 for a residual ratio of 0.658 → 0.667. Once the restyle gave back the
-#: pose change an expression brings (learn.shape_pose), the change moves faster and the same
-#: smoothing lagged it: on hopper, six pairs of piper, it cost 0.465 against 0.434 without, for
-#: a jitter ratio of 1.32 against 1.35. It was taken out.)
 #: The change's gains of a model trained before they were learnt (its texture change was
 #: carried at half strength, docs/method.md).
 LEGACY_GAINS = {"shape_gain": 1.0, "texture_gain": 0.5}
@@ -268,7 +262,6 @@ class Restyler:
         self._gain[: m.appearance.Ks] = np.float32(gains["shape_gain"])
         # The head's posture about its running rest, when the model carries it (DESIGN §1).
         self._rest = RunningRest(m.posture) if m.posture is not None else None
-        self._pose_weights = mesh.pose_weights(m.appearance.pose_points)
         self.control = Control(self.styles, target=self.target, source=self.source,
                                strength=self.strength)
 
@@ -340,10 +333,8 @@ class Restyler:
             x, entry.pose = normalise(app, fit.points)
             entry.y = encode_normalised(app, x, tex)
             if self._rest is not None:
-                head = entry.pose
-                if app.shape_pose is not None:  # the head's own pose, as the trainer measured
-                    head = head_poses(entry.pose, entry.y[: app.Ks] / app.ws, app.shape_pose,
-                                      app.ref_shape, self._pose_weights)
+                # The head's own pose, as the trainer measured it.
+                head = model_head_poses(app, entry.pose, entry.y)
                 posture = self._rest.update(head) * self.model.posture_weight
                 entry.y = np.concatenate([entry.y, posture.astype(np.float32)])
             entry.gain = float(texture_gain(app, tex))

@@ -35,7 +35,7 @@ from espace_live.learn.appearance import (
     truncate_appearance,
 )
 from espace_live.learn.posture import posture_frame, training_postures
-from espace_live.learn.shape_pose import fit_shape_pose, head_poses
+from espace_live.learn.shape_pose import fit_shape_pose, model_head_poses
 from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -368,14 +368,6 @@ def _shape_pose(app: AppearanceModel, data: list[TakeData],
                           fps=[d.fps for d in data])
 
 
-def _head(app: AppearanceModel, d: TakeData, poses: np.ndarray) -> np.ndarray:
-    """A take's poses, the expression's share taken out when the model knows it."""
-    if app.shape_pose is None:
-        return poses
-    return head_poses(poses, d.codes[:, : app.Ks] / app.ws, app.shape_pose, app.ref_shape,
-                      mesh.pose_weights(app.pose_points))
-
-
 def train(
     takes: Sequence[Take],
     out_dir: str | Path,
@@ -482,9 +474,9 @@ def train(
     def postures_of(model: AppearanceModel) -> tuple[list[np.ndarray], np.ndarray]:
         # With the pose change learnt from the shape, from the head's own pose (the
         # expression's share is the shape's already: learn.shape_pose.head_poses).
-        if opts.pose_from_shape:
+        if opts.pose_from_shape and model.shape_pose is None:
             model = replace(model, shape_pose=_shape_pose(model, data, take_poses))
-        posts = [training_postures(_head(model, d, poses), frame, fps=d.fps)
+        posts = [training_postures(model_head_poses(model, poses, d.codes), frame, fps=d.fps)
                  for d, poses in zip(data, take_poses, strict=True)]
         cols = [align.columns_for_reference(paths[d.take.style], post, ref.n_frames)
                 for d, post in zip(data, posts, strict=True)]
@@ -525,10 +517,8 @@ def train(
     j = cap.content_dim
     if y3.shape[1] < j:
         raise UsageError(f"only {y3.shape[1]} bundles for --content-dim {j}: record longer takes")
-    k_frame = columns.shape[2]
     # The content is read from the shape and texture only; the posture block is predicted.
-    observed = (np.tile(np.arange(k_frame) < app.K, opts.bundle) if posture is not None
-                else None)
+    observed = bilinear.read_rows(columns.shape[2], app.K, opts.bundle)
     asym = bilinear.fit_asymmetric(y3, content_dim=j, ridge=cap.ridge, observed=observed)
     sym = bilinear.fit_symmetric(y3, style_dim=opts.style_dim or len(styles), content_dim=j)
     # The style is told by the shape and texture too: the posture rows are zero in every

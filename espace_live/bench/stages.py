@@ -36,7 +36,7 @@ from espace_live.face import mesh
 from espace_live.face.warp import sample_texture
 from espace_live.learn.appearance import encode, normalise
 from espace_live.learn.posture import take_postures
-from espace_live.learn.shape_pose import head_poses
+from espace_live.learn.shape_pose import model_head_poses
 from espace_live.media.frames import Frame
 
 __all__ = ["STAGES", "Hook", "codes", "recorder", "run_restyler", "stage_ratios", "warp_direct"]
@@ -96,9 +96,7 @@ def codes(model: Any, frames: Sequence[np.ndarray], lm: np.ndarray) -> np.ndarra
     if model.posture is None:
         return y
     poses = np.stack([normalise(app, mesh.subset(p))[1] for p in lm])
-    if app.shape_pose is not None:
-        poses = head_poses(poses, y[:, : app.Ks] / app.ws, app.shape_pose, app.ref_shape,
-                           mesh.pose_weights(app.pose_points))
+    poses = model_head_poses(app, poses, y)
     post = take_postures(poses, model.posture) * model.posture_weight
     return np.concatenate([y, post.astype(np.float32)], axis=1)
 

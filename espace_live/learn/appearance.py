@@ -714,10 +714,16 @@ def delta_to_shape_texture(model: AppearanceModel, dy: np.ndarray) -> tuple[np.n
     """
     bs, bg, batch = _split(model, dy)
     dx = (bs @ model.delta_shape.T).reshape(-1, model.n_points, 2)
-    dg = np.empty((len(bs), model.n_pixels, 3), dtype=np.float32)
+    dg = _texture_change(model, bg)
+    return (dx, dg) if batch else (dx[0], dg[0])
+
+
+def _texture_change(model: AppearanceModel, bg: np.ndarray) -> np.ndarray:
+    """(F, P, 3) texture change of (F, 3, Kg) texture parameters."""
+    dg = np.empty((len(bg), model.n_pixels, 3), dtype=np.float32)
     for c in range(3):
         dg[:, :, c] = bg[:, c] @ model.Pg[c].T
-    return (dx, dg) if batch else (dx[0], dg[0])
+    return dg
 
 
 def decode(model: AppearanceModel, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -738,10 +744,10 @@ def decode(model: AppearanceModel, y: np.ndarray) -> tuple[np.ndarray, np.ndarra
     The shape is the normalised one (``x0 + Ps b``, what :func:`encode` reads): the pose
     change a shape change brings is in :func:`delta_to_shape_texture` only.
     """
-    bs, _, batch = _split(model, y)
-    _, dg = delta_to_shape_texture(model, y)
-    dx = (bs @ model.Ps.T).reshape(-1, model.n_points, 2)
-    return (dx[0] if not batch else dx) + model.ref_shape, dg + model.g0
+    bs, bg, batch = _split(model, y)
+    dx = (bs @ model.Ps.T).reshape(-1, model.n_points, 2) + model.ref_shape
+    dg = _texture_change(model, bg) + model.g0
+    return (dx, dg) if batch else (dx[0], dg[0])
 
 
 def texture_residual(model: AppearanceModel, texture: np.ndarray) -> np.ndarray | float:

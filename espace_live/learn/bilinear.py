@@ -129,6 +129,15 @@ class AsymmetricModel:
         return int(self.W.shape[2])
 
 
+def read_rows(frame_length: int, read: int, bundle: int) -> np.ndarray | None:
+    """(bundle·frame_length,) bool: the rows of a bundle column a content estimate reads, the
+    first ``read`` of every frame's ``frame_length`` (the rest, the head's posture, is predicted,
+    not read); None when every row is read."""
+    if read >= frame_length:
+        return None
+    return np.tile(np.arange(frame_length) < read, bundle)
+
+
 def ridge_pinv(w: np.ndarray, *, ridge: float, observed: np.ndarray | None = None) -> np.ndarray:
     """``(WᵀW + λI)⁻¹Wᵀ`` with ``λ = (ridge·σ_max(W))²``; ``ridge`` 0 is the pseudo-inverse.
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from espace_live.errors import UsageError
-from espace_live.learn.bilinear import ridge_pinv
+from espace_live.learn.bilinear import read_rows, ridge_pinv
 
 __all__ = ["GAIN_RANGE", "Capacity", "CapacityChoice", "choose_capacity", "default_grid",
            "posture_block_weight"]
@@ -184,7 +184,7 @@ def choose_capacity(
         usable = {cand: True for cand in cands}
         rows_sl = slice(slot * k, (slot + 1) * k)
         # The content is read from the shape and texture rows only: the posture is predicted.
-        observed = np.tile(np.arange(k) < kt, m) if k > kt else None
+        observed = read_rows(k, kt, m)
         j_max = max(cand.content_dim for cand in cands)
         for test, train in folds:
             ytr = yb[:, train].transpose(0, 2, 1).reshape(s * m * k, len(train))

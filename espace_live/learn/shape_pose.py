@@ -22,13 +22,18 @@ reference shape): the shape change with the pose change it brings.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from espace_live.errors import UsageError
+from espace_live.face import mesh
+
+if TYPE_CHECKING:
+    from espace_live.learn.appearance import AppearanceModel
 
 __all__ = ["HIGH_PASS_S", "RIDGE", "delta_basis", "fit_shape_pose", "generators", "head_poses",
-           "high_pass", "pose_params", "runs"]
+           "high_pass", "model_head_poses", "pose_params", "runs"]
 
 #: The high-pass window (seconds) that takes the camera's slow motion out of a take's poses
 #: before the regression. Measured on the tuning actors with ground-truth points: 0.3, 0.5 and
@@ -218,3 +223,13 @@ def head_poses(poses: np.ndarray, codes: np.ndarray, shape_pose: np.ndarray,
     out[:, :, :2] = p[:, :, :2] @ inv[:, :, :2]
     out[:, :, 2] = np.einsum("fij,fj->fi", p[:, :, :2], inv[:, :, 2]) + p[:, :, 2]
     return out[0] if single else out
+
+
+def model_head_poses(app: AppearanceModel, poses: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`head_poses` for frames coded by ``app``: ``y`` (F, ≥K) or (≥K,) their codes
+    (shape block first); the poses unchanged when the model has no ``shape_pose``."""
+    if app.shape_pose is None:
+        return np.asarray(poses, np.float64)
+    b = np.asarray(y)[..., : app.Ks] / app.ws
+    return head_poses(poses, b, app.shape_pose, app.ref_shape,
+                      mesh.pose_weights(app.pose_points))
