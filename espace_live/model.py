@@ -235,6 +235,7 @@ def write_model_folder(
     restyle: Mapping[str, float] | None = None,
     posture: Mapping[str, Any] | None = None,
     identity: Mapping[str, Any] | None = None,
+    style_pose: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Write a model folder: four graphs, ``arrays.npz`` and, last, ``manifest.json``.
 
@@ -357,6 +358,12 @@ def write_model_folder(
         arrays["identity_template"] = np.asarray(identity["template"], np.float32)
     if app.shape_pose is not None:
         arrays["shape_pose"] = np.asarray(app.shape_pose, np.float32)
+    if style_pose is not None:
+        sp = np.asarray(style_pose, np.float32)
+        if sp.shape != (s_count, app.Ks, 4) or not np.isfinite(sp).all():
+            raise UsageError(f"style_pose must be {(s_count, app.Ks, 4)} finite numbers, got "
+                             f"{sp.shape}")
+        arrays["shape_pose_style"] = sp
     graphs = {
         "encode": export.build_encode_graph(app, basis_dtype=basis_dtype),
         "decode": export.build_decode_graph(app, basis_dtype=basis_dtype),
@@ -484,6 +491,13 @@ class Model:
             return None
         return PostureFrame(point=(float(p["point"][0]), float(p["point"][1])),
                             iod=float(p["iod"]))
+
+    @property
+    def style_pose(self) -> np.ndarray | None:
+        """(S, Ks, 4) float32: each style's own share of the pose a shape change brings
+        (``learn.shape_pose.fit_shape_pose_across``), or None (older folders, one take)."""
+        sp = self.arrays.get("shape_pose_style")
+        return None if sp is None else np.asarray(sp, np.float32)
 
     @property
     def posture_weight(self) -> float:
@@ -716,37 +730,34 @@ def _check_graph(
     data: bytes,
     want_in: Mapping[str, tuple[int, ...]],
     want_out: Mapping[str, tuple[int, ...]],
-) -> None:
-    import onnx
-    from onnx import TensorProto
+) -> Any:
+    """The graph's onnxruntime session, once its inputs and outputs are the documented ones.
 
+    Read by onnxruntime, not the ``onnx`` package: importing that costs ≈ 0.8 s, and the
+    sessions are needed anyway (they are kept for :meth:`Model.session`).
+    """
     fname = GRAPH_FILES[name]
     try:
-        proto = onnx.load_model_from_string(data)
+        sess = export.make_session(data)
     except Exception:
         raise _fail(f"{fname} is not an ONNX model") from None
 
-    def io_of(values: Any) -> dict[str, tuple[int, tuple[int, ...]]]:
-        got = {}
-        for v in values:
-            t = v.type.tensor_type
-            got[v.name] = (t.elem_type, tuple(int(dim.dim_value) for dim in t.shape.dim))
-        return got
+    def io_of(values: Any) -> dict[str, tuple[str, tuple[Any, ...]]]:
+        return {v.name: (v.type, tuple(v.shape)) for v in values}
 
-    inits = {t.name for t in proto.graph.initializer}
-    inputs = {k: v for k, v in io_of(proto.graph.input).items() if k not in inits}
     for what, got, want in (
-        ("inputs", inputs, want_in),
-        ("outputs", io_of(proto.graph.output), want_out),
+        ("inputs", io_of(sess.get_inputs()), want_in),
+        ("outputs", io_of(sess.get_outputs()), want_out),
     ):
         if set(got) != set(want):
             raise _fail(f"{fname}: {what} are {sorted(got)}, expected {sorted(want)}")
         for key, shape in want.items():
             elem, dims = got[key]
-            if elem != TensorProto.FLOAT or dims != shape:
+            if elem != "tensor(float)" or dims != shape:
                 raise _fail(
                     f"{fname}: {what[:-1]} {key} is {dims} of type {elem}, expected {shape} float32"
                 )
+    return sess
 
 
 def _check_identity(manifest: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
@@ -846,12 +857,16 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
             raise _fail(f"{ARRAYS_FILE} has no array {key}")
         if arrays[key].shape != shape:
             raise _fail(f"{ARRAYS_FILE}: {key} is {arrays[key].shape}, expected {shape}")
-    for name, (want_in, want_out) in _expected_graphs(dims).items():
-        _check_graph(name, graphs[name], want_in, want_out)
+    sessions = {name: _check_graph(name, graphs[name], want_in, want_out)
+                for name, (want_in, want_out) in _expected_graphs(dims).items()}
     _check_identity(manifest, arrays)
     if "shape_pose" in arrays and arrays["shape_pose"].shape != (dims["Ks"], 4):
         raise _fail(f"{ARRAYS_FILE}: shape_pose is {arrays['shape_pose'].shape}, expected "
                     f"({dims['Ks']}, 4)")
+    want = (dims["S"], dims["Ks"], 4)
+    if "shape_pose_style" in arrays and arrays["shape_pose_style"].shape != want:
+        raise _fail(f"{ARRAYS_FILE}: shape_pose_style is {arrays['shape_pose_style'].shape}, "
+                    f"expected {want}")
 
     appearance = _appearance_view(manifest, mesh, arrays)
     return Model(
@@ -861,6 +876,7 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
         appearance=appearance,
         styles=tuple(styles),
         _graphs=graphs,
+        _sessions=sessions,
     )
 
 

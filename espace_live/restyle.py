@@ -42,7 +42,7 @@ from espace_live.learn.appearance import (
     texture_gain,
 )
 from espace_live.learn.posture import RunningRest, head_similarity
-from espace_live.learn.shape_pose import model_head_poses
+from espace_live.learn.shape_pose import model_head_poses, style_pose_change
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.person import PersonCheck, person_check_for
@@ -165,7 +165,9 @@ class Restyler:
     delta_hook : callable, optional
         A diagnostic seam (``tools/diagnose_restyle.py``): ``delta_hook(frame.index, y, dy)``
         receives each restyled frame's code y (K,) and the change Δy (K,) about to be
-        synthesised (after ``strength``), and returns the Δy to synthesise instead.
+        synthesised (after ``strength``), and returns the Δy to synthesise instead. The
+        synthesis adds the styles' own pose share for the returned Δy and the frame's y
+        (``Model.style_pose``; it moves the face even for a zero Δy when the styles differ).
 
     Attributes
     ----------
@@ -260,6 +262,7 @@ class Restyler:
         self._gain = np.ones(m.K, np.float32)  # the posture block's change is carried as is
         self._gain[: m.appearance.K] = np.float32(gains["texture_gain"])
         self._gain[: m.appearance.Ks] = np.float32(gains["shape_gain"])
+        self._style_pose = m.style_pose
         # The head's posture about its running rest, when the model carries it (DESIGN §1).
         self._rest = RunningRest(m.posture) if m.posture is not None else None
         self.control = Control(self.styles, target=self.target, source=self.source,
@@ -568,7 +571,7 @@ class Restyler:
             dy = np.asarray(self._delta_hook(entry.frame.index, y, dy), np.float32)
         self.stats.restyle_s.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
-        image = self._synthesise(entry, dy)
+        image = self._synthesise(entry, dy, source, bundle)
         assert self._synth is not None
         composite_s = self._synth.last_composite_s
         self.stats.synthesis_s.append(time.perf_counter() - t1 - composite_s)
@@ -606,7 +609,8 @@ class Restyler:
             buf[i * k : (i + 1) * k] = seq[j].y
         return buf, slot
 
-    def _synthesise(self, entry: _Entry, dy: np.ndarray) -> np.ndarray:
+    def _synthesise(self, entry: _Entry, dy: np.ndarray, source: np.ndarray,
+                    bundle: np.ndarray) -> np.ndarray:
         m = self.model
         fit = entry.fit
         assert fit is not None
@@ -619,6 +623,18 @@ class Restyler:
         assert entry.pose is not None
         ka = m.appearance.K
         dx_ref, dg = delta_to_shape_texture(m.appearance, dy[:ka])
+        if self._style_pose is not None and entry.y is not None:
+            # Each style's own pose change with its shape (learn.shape_pose): the input's
+            # style's taken out, the output's put in. The expression it is held with is the
+            # bundle's mean (centred with a look-ahead of 1): the frame's own code carries the
+            # tracker's jitter into the whole face's pose (jitter ratio 1.21 against 1.11 on
+            # the photographer, the residual ratio the same).
+            app = m.appearance
+            held = bundle.reshape(self.bundle, -1)[:, : app.Ks].mean(axis=0)
+            a = style_pose_change(self._style_pose, held / app.ws, dy[: app.Ks] / app.ws,
+                                  source, self.target)
+            move = app.pose_generators @ a.astype(np.float32)
+            dx_ref = dx_ref + move.reshape(dx_ref.shape)
         linear = entry.pose[:, :2].astype(np.float32)
         dst = fit.points + dx_ref.astype(np.float32) @ linear.T
         head = None

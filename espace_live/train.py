@@ -35,7 +35,7 @@ from espace_live.learn.appearance import (
     truncate_appearance,
 )
 from espace_live.learn.posture import posture_frame, training_postures
-from espace_live.learn.shape_pose import fit_shape_pose, model_head_poses
+from espace_live.learn.shape_pose import fit_shape_pose, fit_shape_pose_across, model_head_poses
 from espace_live.media.audio import read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -360,12 +360,24 @@ def _identity_frames(takes: list[TakeData], *,
                 yield frame.image, data.points[i]
 
 
-def _shape_pose(app: AppearanceModel, data: list[TakeData],
-                take_poses: list[np.ndarray]) -> np.ndarray:
-    """L of :func:`~espace_live.learn.shape_pose.fit_shape_pose` from the takes' codes."""
-    return fit_shape_pose([d.codes[:, : app.Ks] / app.ws for d in data], take_poses,
-                          app.ref_shape, mesh.pose_weights(app.pose_points),
-                          fps=[d.fps for d in data])
+def _shape_pose(app: AppearanceModel, data: list[TakeData], take_poses: list[np.ndarray],
+                paths: dict[str, np.ndarray], ref: TakeData) -> tuple[np.ndarray,
+                                                                     np.ndarray | None]:
+    """L (learn.shape_pose) from the takes' codes, and each style's own share (S, Ks, 4) in the
+    takes' order: across the aligned takes when there are several; from each take on its own
+    when there is one (no style share then)."""
+    b = [d.codes[:, : app.Ks] / app.ws for d in data]
+    weights = mesh.pose_weights(app.pose_points)
+    if len(data) < 2:
+        return fit_shape_pose(b, take_poses, app.ref_shape, weights,
+                              fps=[d.fps for d in data]), None
+    n = ref.n_frames
+    cols = [align.columns_for_reference(paths[d.take.style], code, n) for d, code in
+            zip(data, b, strict=True)]
+    poses = [align.columns_for_reference(paths[d.take.style], p.reshape(len(p), 6), n)
+             for d, p in zip(data, take_poses, strict=True)]
+    return fit_shape_pose_across(np.stack(cols), np.stack(poses).reshape(len(data), n, 2, 3),
+                                 app.ref_shape, weights, fps=ref.fps)
 
 
 def train(
@@ -475,7 +487,7 @@ def train(
         # With the pose change learnt from the shape, from the head's own pose (the
         # expression's share is the shape's already: learn.shape_pose.head_poses).
         if opts.pose_from_shape and model.shape_pose is None:
-            model = replace(model, shape_pose=_shape_pose(model, data, take_poses))
+            model = replace(model, shape_pose=_shape_pose(model, data, take_poses, paths, ref)[0])
         posts = [training_postures(model_head_poses(model, poses, d.codes), frame, fps=d.fps)
                  for d, poses in zip(data, take_poses, strict=True)]
         cols = [align.columns_for_reference(paths[d.take.style], post, ref.n_frames)
@@ -496,8 +508,10 @@ def train(
         columns = recode(full, app, columns)
         for d in data:
             d.codes = recode(full, app, d.codes)
+    style_pose = None
     if opts.pose_from_shape:
-        app = replace(app, shape_pose=_shape_pose(app, data, take_poses))
+        shape_pose, style_pose = _shape_pose(app, data, take_poses, paths, ref)
+        app = replace(app, shape_pose=shape_pose)
         if cap.posture_weight > 0:
             take_post, post_cols = postures_of(app)
     gains = ((choice.shape_gain, choice.texture_gain)
@@ -572,6 +586,7 @@ def train(
         restyle={"shape_gain": round(float(gains[0]), 4),
                  "texture_gain": round(float(gains[1]), 4)},
         posture=posture,
+        style_pose=style_pose,
     )
     timings["write_s"] = time.perf_counter() - t0
     return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -193,3 +195,13 @@ def test_bad_shapes_are_refused(asym: BL.AsymmetricModel) -> None:
         E.build_restyle_graph(asym.W, asym.W, bundle=M)
     with pytest.raises(UsageError, match="basis_dtype"):
         E.round_basis(np.zeros(3), "int8")  # type: ignore[arg-type]
+
+
+def test_the_run_path_does_not_import_onnx() -> None:
+    # onnx (with ml_dtypes) takes ≈ 0.8 s to import; a restyle needs only onnxruntime.
+    code = ("import sys; import espace_live.commands.run, espace_live.restyle, espace_live.model;"
+            "from espace_live.model import load_model; m = load_model(None);"
+            "m.session('restyle'); print('onnx' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert res.stdout.strip() == "False", res.stderr

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_cli
 
+from espace_live.bench.bench_person import rolled, turned
 from espace_live.face.identity import alignment, five_points
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.media.frames import Frame
@@ -28,6 +29,7 @@ from espace_live.person import (
     PersonCheck,
     PersonIdentity,
     calibrate,
+    identity_from_frames,
     shared_embedder,
 )
 from espace_live.restyle import STRANGER_MESSAGE, Restyler
@@ -259,33 +261,52 @@ def test_every_other_actor_is_refused(default_model: Any, own_model: Any, tmp_pa
         assert said == [STRANGER_MESSAGE]
 
 
+def _actor_faces(actor: str, text: str, seed: int, tmp: Path) -> list[tuple[np.ndarray,
+                                                                         np.ndarray]]:
+    """Every 3rd frame of a short clip of ``actor`` and its face's points (the landmarker's)."""
+    from espace_live.synth.clip import render_clip
+
+    path = tmp / f"{actor}_{seed}.mp4"
+    render_clip(path, style="happy", text=text, seed=seed, actor=actor)
+    lm = FaceLandmarker(tracking=True)
+    out = []
+    for im in _decode(path)[::3]:
+        faces = lm.process(im)
+        if faces:
+            out.append((im, faces[0].landmarks))
+    return out
+
+
+def test_each_actors_identity_refuses_every_other_actor(tmp_path: Path) -> None:
+    """A person's template and thresholds, calibrated on one actor's take, accept that actor in
+    another take and refuse every other actor on every frame (the identity half of "a model
+    trained on one actor refuses every other")."""
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.actors import ACTORS
+
+    train_faces = {a: _actor_faces(a, "We walked along the shore at dawn.", 3, tmp_path)
+                   for a in ACTORS}
+    test_faces = {a: _actor_faces(a, "Hello there. How are you today?", 8, tmp_path)
+                  for a in ACTORS}
+    emb = shared_embedder()
+    test_emb = {a: [emb.embed(im, pts) for im, pts in f] for a, f in test_faces.items()}
+    lm = FaceLandmarker(tracking=False)
+    for actor in ACTORS:
+        ident, _ = identity_from_frames(train_faces[actor], landmarker=lm, embedder=emb)
+        own = [ident.similarity(e) for e in test_emb[actor]]
+        assert np.mean(np.array(own) >= ident.accept) >= 0.99, (actor, min(own))
+        for other in ACTORS:
+            if other != actor:
+                worst = max(ident.similarity(e) for e in test_emb[other])
+                assert worst < ident.keep, (actor, other, worst, ident.keep)
+
+
 # --------------------------------------------------------------------------------------------
 # The own person: kept through what a real call does
 
 
 def _gain(k: Any) -> Callable[[np.ndarray], np.ndarray]:
     return lambda im: np.clip(im * np.float32(k), 0, 255).astype(np.uint8)
-
-
-def _turned(frames: list[np.ndarray], deg: float) -> list[np.ndarray]:
-    # The actor's own camera rolls the head by up to 8°: 22° more makes 30°.
-    out = []
-    for i, im in enumerate(frames):
-        h, w = im.shape[:2]
-        m = cv2.getRotationMatrix2D((w / 2, h / 2), deg * np.sin(2 * np.pi * i / len(frames)), 1)
-        out.append(cv2.warpAffine(im, m, (w, h), borderMode=cv2.BORDER_REPLICATE))
-    return out
-
-
-def _yawed(frames: list[np.ndarray]) -> list[np.ndarray]:
-    # A head turned by 30° seen by the photo-based actor: the face narrowed by cos 30°.
-    out = []
-    for im in frames:
-        h, w = im.shape[:2]
-        k = float(np.cos(np.deg2rad(30)))
-        out.append(cv2.warpAffine(im, np.float32([[k, 0, (1 - k) * w / 2], [0, 1, 0]]), (w, h),
-                                  borderMode=cv2.BORDER_REPLICATE))
-    return out
 
 
 @pytest.mark.parametrize("case", ["exposure-40", "exposure+40", "warm", "cool", "turn-30",
@@ -298,7 +319,7 @@ def test_the_own_person_is_kept_through_light_and_turns(
     if case in alter:
         frames = [alter[case](im) for im in own_frames]
     else:
-        frames = _turned(own_frames, 22.0) if case == "turn-30" else _yawed(own_frames)
+        frames = rolled(own_frames, 22.0) if case == "turn-30" else turned(own_frames, 30.0)
     said: list[str] = []
     changed = _restyle(default_model, frames, warn=said.append)
     assert changed.mean() >= 0.99, (case, np.flatnonzero(~changed))

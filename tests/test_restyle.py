@@ -186,6 +186,9 @@ def test_diagnostic_seams_inject_points_and_the_change(model: Any, frames: list[
         return np.zeros_like(dy)
 
     r = Restyler(model, style="neutral", source_style="happy", delta_hook=nothing)
+    # The styles' own pose share moves a face even for a zero Δy (the pose each style holds
+    # with this expression: learn.shape_pose.style_pose_change); the seam's no-op is without it.
+    r._style_pose = None
     out = []
     for f, p in zip(frames[:12], lm, strict=False):
         out += r.push(f, points=p)
@@ -289,3 +292,23 @@ def test_each_change_averages_the_two_bundles_that_saw_its_frame(
     for k, i in enumerate(sorted(got)):
         want = deltas[k][r0.bundle - 1]
         np.testing.assert_allclose(got[i], want * r0._gain, rtol=1e-4, atol=1e-5)
+
+
+def test_each_styles_own_pose_change_moves_the_face(model: Any, frames: list[Frame]) -> None:
+    # The trained model (three takes) carries each style's own share of the pose a shape
+    # change brings; the Restyler adds it to the shared one, and a zero share changes nothing.
+    assert model.style_pose is not None
+    assert model.style_pose.shape == (len(model.styles), model.appearance.Ks, 4)
+
+    def outputs(style_pose: np.ndarray | None) -> list[np.ndarray]:
+        r = Restyler(model, style="neutral", source_style="happy")
+        r._style_pose = style_pose
+        return [f.image for f in _run(r, frames[:30])]
+
+    with_share = outputs(model.style_pose)
+    without = outputs(None)
+    zero = outputs(np.zeros_like(model.style_pose))
+    assert all(np.array_equal(a, b) for a, b in zip(zero, without, strict=True))
+    moved = sum(int(np.abs(a.astype(np.int16) - b).max() > 0)
+                for a, b in zip(with_share, without, strict=True))
+    assert moved >= 20

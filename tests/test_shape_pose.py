@@ -11,9 +11,11 @@ from espace_live.learn.appearance import similarities_to
 from espace_live.learn.shape_pose import (
     delta_basis,
     fit_shape_pose,
+    fit_shape_pose_across,
     generators,
     head_poses,
     pose_params,
+    style_pose_change,
 )
 from espace_live.model import load_model
 
@@ -158,3 +160,99 @@ def test_head_poses_take_the_expressions_share_out(ref):
     got = head_poses(seen, a, lp, ref, w)
     np.testing.assert_allclose(got, cam, atol=1e-9)
     np.testing.assert_allclose(head_poses(seen[0], a[0], lp, ref, w), cam[0], atol=1e-9)
+
+
+def _similarity(v: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(2, 3) reference-frame similarity x → c + s·R(x − c) + t of v = (tx, ty, log s, rot)."""
+    s = np.exp(v[2])
+    a = s * np.array([[np.cos(v[3]), -np.sin(v[3])], [np.sin(v[3]), np.cos(v[3])]])
+    return np.column_stack([a, centre + v[:2] - a @ centre])
+
+
+def _styled_takes(ref, basis, rng, *, head: np.ndarray | None = None, n_frames: int = 450):
+    """Three takes of one text aligned frame by frame, each in its own style (its gains and
+    level of the text's controls) under its own camera; ``head`` (3, 3, 4) moves each style's
+    head by a similarity linear in its controls (x, y, log scale, rotation per control)."""
+    _, centre = generators(ref, _weights())
+    t = np.arange(n_frames) / FPS
+    content = np.stack([np.sin(2 * np.pi * rng.uniform(1, 3) * t + rng.uniform(0, 6))
+                        for _ in range(3)], 1)
+    takes = []
+    for k in range(3):
+        ctl = content * rng.uniform(0.3, 1.5, 3) + rng.uniform(-0.5, 0.5, 3)
+        shapes = ref[None] + np.einsum("fk,knd->fnd", ctl, basis)
+        if head is not None:
+            moves = [_similarity(v, centre) for v in ctl @ head[k]]
+            shapes = np.stack([x @ m[:, :2].T + m[:, 2] for x, m in zip(shapes, moves,
+                                                                       strict=True)])
+        cam = _camera(n_frames, rng)
+        pts = np.einsum("fij,fnj->fni", cam[:, :, :2], shapes) + cam[:, None, :, 2]
+        takes.append((pts, shapes, cam))
+    return takes
+
+
+def _across(ref, takes):
+    w = _weights()
+    normed = [_normalise(p, ref, w) for p, _, _ in takes]
+    n_frames = len(takes[0][0])
+    allx = np.concatenate([x for x, _ in normed]).reshape(-1, 2 * len(ref)) - ref.ravel()
+    ps = np.linalg.svd(allx, full_matrices=False)[2][:6].T
+    codes = np.stack([(x.reshape(n_frames, -1) - ref.ravel()) @ ps for x, _ in normed])
+    poses = np.stack([p for _, p in normed])
+    return ps, codes, poses
+
+
+def _restyle_error(ref, takes, ps, codes, poses, L, M, *, s=0, t=1, frames=(50, 200, 300)):
+    """Mean point error of frames of take s restyled into take t (under take s's camera), and
+    the mean size of the change."""
+    w = _weights()
+    e, _ = generators(ref, w)
+    err = size = 0.0
+    for i in frames:
+        (_, shapes_s, cam_s), (_, shapes_t, _) = takes[s], takes[t]
+        truth_disp = (shapes_t[i] - shapes_s[i]) @ cam_s[i][:, :2].T
+        db = codes[t, i] - codes[s, i]
+        d = delta_basis(ps, L, ref, w) @ db
+        if M is not None:
+            a = style_pose_change(M, codes[s, i], db, np.eye(3)[s], np.eye(3)[t])
+            d = d + e.reshape(4, -1).T @ a
+        got = d.reshape(-1, 2) @ poses[s, i][:, :2].T
+        err += np.abs(got - truth_disp).mean() / len(frames)
+        size += np.abs(truth_disp).mean() / len(frames)
+    return err, size
+
+
+def test_l_across_takes_restores_the_expression_each_style_shows(ref):
+    """L from the differences between aligned takes restores what the pose fit took."""
+    rng = np.random.default_rng(11)
+    takes = _styled_takes(ref, _expressions(ref, rng), rng)
+    ps, codes, poses = _across(ref, takes)
+    L, M = fit_shape_pose_across(codes, poses, ref, _weights(), fps=FPS)
+    assert L.shape == (6, 4) and M.shape == (3, 6, 4)
+    plain, size = _restyle_error(ref, takes, ps, codes, poses, None, None)
+    restored, _ = _restyle_error(ref, takes, ps, codes, poses, L, M)
+    print(f"plain {plain:.3f} restored {restored:.3f}")
+    assert plain > 0.15 * size
+    assert restored < 0.25 * plain
+
+
+def test_each_styles_own_head_motion_is_given_back(ref):
+    """A style that moves the head its own way with what it shows (the others keep it still):
+    the shared L alone cannot give the motion back, L with each style's own share can."""
+    rng = np.random.default_rng(5)
+    head = np.zeros((3, 3, 4))
+    head[1, 0] = [0.0, 1.5, 0.0, 0.03]  # style 1 tilts and lifts the head with control 0
+    takes = _styled_takes(ref, _expressions(ref, rng), rng, head=head)
+    ps, codes, poses = _across(ref, takes)
+    L, M = fit_shape_pose_across(codes, poses, ref, _weights(), fps=FPS)
+    for s, t in ((0, 1), (0, 2), (2, 1)):
+        shared, size = _restyle_error(ref, takes, ps, codes, poses, L, None, s=s, t=t)
+        own, _ = _restyle_error(ref, takes, ps, codes, poses, L, M, s=s, t=t)
+        print(f"{s}→{t}: shared {shared:.3f} with each style's own {own:.3f} (change {size:.3f})")
+        assert own < 0.5 * shared, (s, t)
+
+
+def test_l_across_takes_needs_two_takes(ref):
+    with pytest.raises(UsageError, match="two or more takes"):
+        fit_shape_pose_across(np.zeros((1, 50, 6)), np.zeros((1, 50, 2, 3)), ref, _weights(),
+                              fps=FPS)

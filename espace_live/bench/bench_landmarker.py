@@ -15,6 +15,7 @@ The frame is ``skimage.data.astronaut()`` scaled by 0.9 onto a 640×480 grey can
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -59,7 +60,8 @@ def _median_ms(fn: Callable[[], object], calls: int) -> dict[str, float]:
 def _render(result: dict[str, Any]) -> str:
     lines = [
         f"One intra-op thread, {result['size']} frame, median of {result['calls']} calls "
-        "(p10–p90 in brackets), ms. The machine was shared while measuring.",
+        "(p10–p90 in brackets), ms. Load average (1 min) at the start: "
+        f"{result.get('load_average', float('nan')):.2f} on 2 cores.",
         "",
         "| stage | ms | budget |",
         "|---|---|---|",
@@ -115,6 +117,7 @@ def bench_landmarker(budget: Budget) -> dict[str, Any]:
         tracker.process(frames[next(counter) % len(frames)])
 
     result: dict[str, Any] = {
+        "load_average": os.getloadavg()[0],
         "size": f"{w}x{h}",
         "calls": calls,
         "threads": 1,

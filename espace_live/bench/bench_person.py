@@ -6,7 +6,9 @@
   synthetic strangers (the cameraman of ``skimage.data.camera()`` put where the actor's face
   was, and, but for ``--quick``, the synthetic ``stranger`` scenario);
 - the own person (the synthetic actor, ``piper`` at 640×480): share of visible frames restyled,
-  plain and under ±40 % exposure and a warmer and a cooler light (``--quick``: plain and −40 %);
+  plain and under ±40 % exposure and a warmer and a cooler light (``--quick``: plain and −40 %),
+  and but for ``--quick`` with the head rolled and turned by 30° (:func:`rolled`,
+  :func:`turned`), in the ``small`` scenario and compressed at CRF 35;
 - cost: the check's own time on the filter's thread per frame (p50, p99 over every frame of
   the own-person runs; the background rechecks run in a worker thread and are not in it), one
   embedding (p50, p99), and the filter's time per frame (``Restyler.push``) with the check and
@@ -16,6 +18,7 @@
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -75,6 +78,34 @@ def _placed(stranger: np.ndarray, onto: np.ndarray) -> np.ndarray:
                           borderMode=cv2.BORDER_REPLICATE)
 
 
+def rolled(frames: list[np.ndarray], deg: float) -> list[np.ndarray]:
+    """The frames rotated about their centre by up to ``deg`` (a sine over the clip): with the
+    synthetic camera's own roll of up to 8°, 22° more rolls the head by 30°."""
+    import cv2
+
+    out = []
+    for i, im in enumerate(frames):
+        h, w = im.shape[:2]
+        m = cv2.getRotationMatrix2D((w / 2, h / 2), deg * np.sin(2 * np.pi * i / len(frames)), 1)
+        out.append(cv2.warpAffine(im, m, (w, h), borderMode=cv2.BORDER_REPLICATE))
+    return out
+
+
+def turned(frames: list[np.ndarray], deg: float) -> list[np.ndarray]:
+    """A head turned by ``deg`` as the photo-based actor can show it: the frame narrowed by
+    cos(deg) about its centre line."""
+    import cv2
+
+    k = float(np.cos(np.deg2rad(deg)))
+    out = []
+    for im in frames:
+        h, w = im.shape[:2]
+        m = np.array([[k, 0, (1 - k) * w / 2], [0, 1, 0]], np.float32)
+        out.append(cv2.warpAffine(im, m, (w, h),
+                                  borderMode=cv2.BORDER_REPLICATE))
+    return out
+
+
 def _ms(values: list[float]) -> dict[str, float]:
     v = np.asarray(values, np.float64) * 1e3
     return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))}
@@ -84,8 +115,8 @@ def _render(r: dict[str, Any]) -> str:
     real = r["real_strangers"]
     lines = [
         f"`{r['model']}`, accept {r['threshold_accept']:.3f}, keep {r['threshold_keep']:.3f} "
-        "(cosine similarity with the person's template). The machine was shared while "
-        "measuring.",
+        "(cosine similarity with the person's template). Load average (1 min) at the start: "
+        f"{r.get('load_average', float('nan')):.2f} on 2 cores.",
         "",
         "| measure | value | target |",
         "|---|---|---|",
@@ -131,7 +162,8 @@ def bench_person(budget: Budget) -> dict[str, Any]:
     model = load_model(None)
     result: dict[str, Any] = {"model": "models/default",
                               "threshold_accept": model.manifest["identity"]["accept"],
-                              "threshold_keep": model.manifest["identity"]["keep"]}
+                              "threshold_keep": model.manifest["identity"]["keep"],
+                              "load_average": os.getloadavg()[0]}
     with scratch_dir() as name:
         tmp = Path(name)
         own_path = tmp / "own.mp4"
@@ -188,6 +220,19 @@ def bench_person(budget: Budget) -> dict[str, Any]:
             check_s += run["check_s"]
             embeddings += run["embeddings"]
         kept[key] = float((run["changed"] & visible).sum() / visible.sum())
+    if budget != "quick":
+        # Once each, outside the timing: a rolled and a turned head, small and compressed.
+        hard = {"rolled-30": (rolled(own, 22.0), visible),
+                "turned-30": (turned(own, 30.0), visible)}
+        with scratch_dir() as name:
+            for key, options in (("small", {"scenario": "small"}), ("crf35", {"crf": 35})):
+                path = Path(name) / f"{key}.mp4"
+                render_clip(path, style="happy", passage="piper", seed=21, **options)
+                seen = np.load(path.with_suffix(".npz"))["visible"]
+                hard[key] = (list(decode_frames(path)), seen)
+        for key, (frames, seen) in hard.items():
+            changed = _run(model, frames)["changed"]
+            kept[key] = float((changed & seen).sum() / seen.sum())
     result["own_person_kept"] = kept
     result["own_frames"] = len(own)
     result["check_ms"] = _ms(check_s)

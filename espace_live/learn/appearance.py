@@ -156,6 +156,18 @@ class AppearanceModel:
         return d
 
     @cached_property
+    def pose_generators(self) -> np.ndarray:
+        """(2n, 4) float32 reference-frame displacement per unit of x shift, y shift
+        (reference pixels), log scale and rotation about the pose points' centre
+        (:func:`~espace_live.learn.shape_pose.generators`, flattened like ``Ps``'s rows)."""
+        from espace_live.learn.shape_pose import generators
+
+        e, _ = generators(self.ref_shape, _pose_weights(self.n_points, self.pose_points))
+        g = np.ascontiguousarray(e.reshape(4, -1).T, np.float32)
+        g.setflags(write=False)
+        return g
+
+    @cached_property
     def sampler(self) -> TextureSampler:
         """The reference frame's texture sampler (built once, on first use)."""
         s = build_sampler(self.ref_shape, self.triangles, size=self.ref_size)

@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import onnx
-from onnx import TensorProto, helper, numpy_helper
 
 from espace_live.errors import UsageError
-from espace_live.learn.appearance import AppearanceModel
+
+if TYPE_CHECKING:
+    import onnx
+
+    from espace_live.learn.appearance import AppearanceModel
+
+# ``onnx`` is imported only where a graph is built (training, export): it costs ≈ 0.8 s to
+# import (ml_dtypes), and the run path only needs onnxruntime.
 
 __all__ = [
     "IR_VERSION",
@@ -53,19 +58,23 @@ class _Graph:
     """A small builder: initialisers and nodes in insertion order, names made unique."""
 
     def __init__(self, name: str) -> None:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+
+        self._onnx, self._tp, self._helper, self._nh = onnx, TensorProto, helper, numpy_helper
         self.name = name
         self.nodes: list[onnx.NodeProto] = []
-        self.inits: list[TensorProto] = []
+        self.inits: list[onnx.TensorProto] = []
         self._count = 0
 
     def const(self, name: str, value: np.ndarray, dtype: BasisDType = "float32") -> str:
         arr = np.ascontiguousarray(value)
         if arr.dtype.kind == "f":
             if dtype == "float16":
-                self.inits.append(numpy_helper.from_array(arr.astype(np.float16), name + "_f16"))
-                return self.op("Cast", [name + "_f16"], name=name, to=TensorProto.FLOAT)
+                self.inits.append(self._nh.from_array(arr.astype(np.float16), name + "_f16"))
+                return self.op("Cast", [name + "_f16"], name=name, to=self._tp.FLOAT)
             arr = arr.astype(np.float32)
-        self.inits.append(numpy_helper.from_array(arr, name))
+        self.inits.append(self._nh.from_array(arr, name))
         return name
 
     def shape(self, name: str, dims: tuple[int, ...]) -> str:
@@ -75,7 +84,8 @@ class _Graph:
         self._count += 1
         out = name or f"{op_type.lower()}_{self._count}"
         self.nodes.append(
-            helper.make_node(op_type, inputs, [out], name=f"n{self._count}_{op_type}", **attrs)
+            self._helper.make_node(op_type, inputs, [out], name=f"n{self._count}_{op_type}",
+                                   **attrs)
         )
         return out
 
@@ -85,14 +95,15 @@ class _Graph:
         outputs: list[tuple[str, str, tuple[int, ...]]],
         doc: str,
     ) -> onnx.ModelProto:
+        helper, tp = self._helper, self._tp
         # Outputs are renamed by an Identity so their names are exactly as documented.
         for src, dst, _ in outputs:
             self.nodes.append(helper.make_node("Identity", [src], [dst], name=f"out_{dst}"))
         graph = helper.make_graph(
             self.nodes,
             self.name,
-            [helper.make_tensor_value_info(n, TensorProto.FLOAT, list(d)) for n, d in inputs],
-            [helper.make_tensor_value_info(n, TensorProto.FLOAT, list(d)) for _, n, d in outputs],
+            [helper.make_tensor_value_info(n, tp.FLOAT, list(d)) for n, d in inputs],
+            [helper.make_tensor_value_info(n, tp.FLOAT, list(d)) for _, n, d in outputs],
             initializer=self.inits,
             doc_string=doc,
         )
@@ -103,7 +114,7 @@ class _Graph:
             producer_version="1",
             ir_version=IR_VERSION,
         )
-        onnx.checker.check_model(model)
+        self._onnx.checker.check_model(model)
         return model
 
 
@@ -339,10 +350,10 @@ def make_session(source: onnx.ModelProto | bytes | str | os.PathLike[str]) -> An
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.log_severity_level = 3
-    if isinstance(source, onnx.ModelProto):
-        data: bytes | str = graph_bytes(source)
-    elif isinstance(source, bytes):
-        data = source
-    else:
+    if isinstance(source, bytes):
+        data: bytes | str = source
+    elif isinstance(source, (str, os.PathLike)):
         data = os.fspath(source)
+    else:  # an onnx.ModelProto
+        data = graph_bytes(source)
     return ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])

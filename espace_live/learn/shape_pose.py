@@ -11,12 +11,17 @@ points, a shape-only restyle fell from a residual ratio of 0.13 (the truth's own
 
 For small deformations the absorbed similarity is a linear function of the deformation, and
 the deformation shows in the normalised shape too, so the absorbed part is a linear function
-``a = Lᵀ b`` of the shape code b. L is learnt per person from the takes themselves: within a
-take the pose is the camera's (or the head's) motion composed with the absorbed similarity;
-the camera moves slowly and independently of what the face does, so after a high-pass over
-about half a second the pose's variation regressed on the shape code's gives L. The restyle
+``a = Lᵀ b`` of the shape code b. L is learnt per person from the takes themselves. A pose is
+the camera's (or the head's) motion composed with the absorbed similarity, and the camera moves
+slowly and independently of what the face does, so after a high-pass over about half a second
+the pose's variation regressed on the shape code's gives L. With several takes the regression
+runs on the differences between takes at the same moment of the text
+(:func:`fit_shape_pose_across`: a change of style, the change a restyle makes); with one take,
+on the take's own variation (:func:`fit_shape_pose`). The restyle
 then synthesises ``Δx = (Ps + E Lᵀ) Δb`` (E: the similarity's four generators at the
-reference shape): the shape change with the pose change it brings.
+reference shape): the shape change with the pose change it brings; with several takes, plus
+each style's own share of it (:func:`style_pose_change`: the pose a style holds or moves the
+head to with what it shows).
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ from espace_live.face import mesh
 if TYPE_CHECKING:
     from espace_live.learn.appearance import AppearanceModel
 
-__all__ = ["HIGH_PASS_S", "RIDGE", "delta_basis", "fit_shape_pose", "generators", "head_poses",
-           "high_pass", "model_head_poses", "pose_params", "runs"]
+__all__ = ["HIGH_PASS_S", "RIDGE", "STYLE_RIDGE", "delta_basis", "fit_shape_pose",
+           "fit_shape_pose_across", "generators", "head_poses", "high_pass", "model_head_poses",
+           "pose_params", "runs", "style_pose_change"]
 
 #: The high-pass window (seconds) that takes the camera's slow motion out of a take's poses
 #: before the regression. Measured on the tuning actors with ground-truth points: 0.3, 0.5 and
@@ -41,6 +47,11 @@ __all__ = ["HIGH_PASS_S", "RIDGE", "delta_basis", "fit_shape_pose", "generators"
 HIGH_PASS_S = 0.5
 #: Ridge of the regression, relative to the mean variance of the high-passed shape codes.
 RIDGE = 1e-3
+#: Ridge of each style's own share (:func:`fit_shape_pose_across`), relative as :data:`RIDGE`:
+#: 100× the shared map's, so a style keeps its own only where the takes show it. Chosen on the
+#: tuning actors (six pairs each, product residual ratio, mean of four): the shared map alone
+#: 0.506; 1e-3 0.492, 3e-2 0.474, **1e-1 0.474**, 1 0.487.
+STYLE_RIDGE = 1e-1
 
 
 def generators(ref_shape: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +126,12 @@ def fit_shape_pose(
     high_pass_s: float = HIGH_PASS_S,
     ridge: float = RIDGE,
 ) -> np.ndarray:
-    """L: the similarity the pose fit absorbs, per unit of each shape parameter.
+    """L from each take on its own: the high-passed pose regressed on the high-passed shape.
+
+    The one-take estimate (a person who recorded one take). With tracked points it is biased:
+    within a take the fast changes are the speech's and the tracker's own, and a tracker's pose
+    error comes with a shape error that makes up for it, so the regression learns the tracker
+    rather than the face. With several takes, :func:`fit_shape_pose_across` is the estimate.
 
     Parameters
     ----------
@@ -156,14 +172,139 @@ def fit_shape_pose(
         for lo, hi in runs(valid):
             if hi - lo < 2 * window:
                 continue  # too short to tell the camera from the face
-            prm = pose_params(p[lo:hi], centre)
-            hp = high_pass(prm, window)
-            # The image-pixel shift back into reference pixels by each frame's own pose.
-            inv = np.linalg.inv(p[lo:hi, :, :2])
-            hp[:, :2] = np.einsum("fij,fj->fi", inv, hp[:, :2])
-            xs.append(high_pass(b[lo:hi], window))
-            ys.append(hp)
-    ks = np.asarray(codes[0]).shape[1]
+            hb, ha = _high_passed(b[lo:hi], p[lo:hi], centre, window)
+            xs.append(hb)
+            ys.append(ha)
+    return _solve(xs, ys, np.asarray(codes[0]).shape[1], ridge)
+
+
+def _high_passed(b: np.ndarray, poses: np.ndarray, centre: np.ndarray,
+                 window: int) -> tuple[np.ndarray, np.ndarray]:
+    """A run of frames' high-passed shape parameters and pose change (x, y shift in reference
+    pixels, log scale, rotation): the camera's slow motion taken out."""
+    hp = high_pass(pose_params(poses, centre), window)
+    # The image-pixel shift back into reference pixels by each frame's own pose.
+    inv = np.linalg.inv(poses[:, :, :2])
+    hp[:, :2] = np.einsum("fij,fj->fi", inv, hp[:, :2])
+    return high_pass(b, window), hp
+
+
+def fit_shape_pose_across(
+    codes: np.ndarray,
+    poses: np.ndarray,
+    ref_shape: np.ndarray,
+    weights: np.ndarray,
+    *,
+    fps: float,
+    high_pass_s: float = HIGH_PASS_S,
+    ridge: float = RIDGE,
+    style_ridge: float = STYLE_RIDGE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """L, and each style's own share of it, from the differences between takes.
+
+    Two takes of one text in two styles, frame by frame on the alignment, differ in shape by
+    the change of expression and in pose by the pose it brings, plus the two cameras' motion,
+    which is slow and has nothing to do with the text: with each take's pose and shape
+    high-passed on its own (its camera taken out, as :func:`fit_shape_pose` does), the pose
+    differences regressed on the shape differences give L. Measured with tracked points
+    on the tuning actors, this estimate gives the pose change between styles back better than
+    the one-take estimate (:func:`fit_shape_pose`), which learnt the tracker's own errors
+    (docs/method.md, "L across takes").
+
+    A style may also move the head its own way with what it shows (a happy speaker tilts the
+    head with a smile, an angry one drops it with a frown): the pose of a take in style s is
+    ``(L + M_s)ᵀ b``, and the difference between styles s and t is
+    ``Lᵀ(b_t − b_s) + M_tᵀ b_t − M_sᵀ b_s``. The shared L and every M_s are fitted together, the
+    M_s with the stronger ridge ``style_ridge`` so that a style keeps its own share only where
+    the takes show it.
+
+    Parameters
+    ----------
+    codes : (S, C, Ks) ndarray
+        Each take's shape parameters b on the reference's C frames (NaN where unmatched).
+    poses : (S, C, 2, 3) ndarray
+        Each take's poses on the same frames, reference → image.
+    ref_shape, weights
+        As :func:`fit_shape_pose`.
+    fps : float
+        The reference take's frame rate.
+    high_pass_s, ridge
+        As :func:`fit_shape_pose`.
+    style_ridge : float
+        Relative ridge of the styles' own shares.
+
+    Returns
+    -------
+    L : (Ks, 4) float32 ndarray
+        As :func:`fit_shape_pose`.
+    M : (S, Ks, 4) float32 ndarray
+        Each take's style's own share, in the order of ``codes``.
+
+    Raises
+    ------
+    UsageError
+        Fewer than two takes, or too few matched frames.
+    """
+    b = np.asarray(codes, np.float64)
+    p = np.asarray(poses, np.float64)
+    if b.ndim != 3 or p.shape[:2] != b.shape[:2] or len(b) < 2:
+        raise UsageError("give two or more takes' codes and poses on the same frames")
+    n_styles, _, ks = b.shape
+    _, centre = generators(ref_shape, weights)
+    window = max(3, round(high_pass_s * float(fps)))
+    # Each take's high-passed pose (its camera taken out on its own, the shift back in
+    # reference pixels by the take's own pose) and shape, on the reference's frames.
+    own_b = np.full(b.shape, np.nan)
+    own_a = np.full((*b.shape[:2], 4), np.nan)
+    for s in range(n_styles):
+        valid = np.isfinite(b[s]).all(axis=1) & np.isfinite(p[s]).all(axis=(1, 2))
+        for lo, hi in runs(valid):
+            if hi - lo >= 2 * window:
+                own_b[s, lo:hi], own_a[s, lo:hi] = _high_passed(b[s, lo:hi], p[s, lo:hi],
+                                                                 centre, window)
+    xs, ys = [], []
+    for s in range(n_styles):
+        for t in range(s + 1, n_styles):
+            ok = np.isfinite(own_a[s]).all(axis=1) & np.isfinite(own_a[t]).all(axis=1)
+            x = np.zeros((int(ok.sum()), (n_styles + 1) * ks))
+            x[:, :ks] = own_b[t, ok] - own_b[s, ok]
+            x[:, (t + 1) * ks : (t + 2) * ks] = own_b[t, ok]
+            x[:, (s + 1) * ks : (s + 2) * ks] = -own_b[s, ok]
+            xs.append(x)
+            ys.append(own_a[t, ok] - own_a[s, ok])
+    if not xs or sum(len(x) for x in xs) < 4 * ks:
+        raise UsageError("too few frames with a face to learn how expressions move the pose")
+    x = np.concatenate(xs)
+    y = np.concatenate(ys)
+    gram = x.T @ x
+    unit = float(np.trace(gram[:ks, :ks])) / ks
+    lam = np.full(len(gram), float(style_ridge) * unit)
+    lam[:ks] = float(ridge) * unit
+    sol = np.linalg.solve(gram + np.diag(lam), x.T @ y).reshape(n_styles + 1, ks, 4)
+    return sol[0].astype(np.float32), sol[1:].astype(np.float32)
+
+
+def style_pose_change(style_pose: np.ndarray, b: np.ndarray, db: np.ndarray,
+                      source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(4,) the styles' own pose change of a restyle: ``Σ w_t M_tᵀ(b + Δb) − Σ w_s M_sᵀ b``.
+
+    Parameters
+    ----------
+    style_pose : (S, Ks, 4) ndarray
+        M of :func:`fit_shape_pose_across`, in the model's style order.
+    b, db : (Ks,) ndarray
+        The frame's shape parameters and their change.
+    source, target : (S,) ndarray
+        Style weights of the input and of the output.
+    """
+    m = np.asarray(style_pose, np.float64)
+    src = np.tensordot(np.asarray(source, np.float64), m, axes=1)  # (Ks, 4)
+    tgt = np.tensordot(np.asarray(target, np.float64), m, axes=1)
+    bb = np.asarray(b, np.float64)
+    return np.asarray((bb + np.asarray(db, np.float64)) @ tgt - bb @ src)
+
+
+def _solve(xs: list[np.ndarray], ys: list[np.ndarray], ks: int, ridge: float) -> np.ndarray:
     if not xs or sum(len(x) for x in xs) < 4 * ks:
         raise UsageError("too few frames with a face to learn how expressions move the pose")
     x = np.concatenate(xs)
