@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from espace_live.errors import InputError, NoFaceError, UsageError
-from espace_live.face import mesh
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import SUBSET
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
@@ -367,7 +366,7 @@ def _shape_pose(app: AppearanceModel, data: list[TakeData], take_poses: list[np.
     takes' order: across the aligned takes when there are several; from each take on its own
     when there is one (no style share then)."""
     b = [d.codes[:, : app.Ks] / app.ws for d in data]
-    weights = mesh.pose_weights(app.pose_points)
+    weights = app.pose_weights
     if len(data) < 2:
         return fit_shape_pose(b, take_poses, app.ref_shape, weights,
                               fps=[d.fps for d in data]), None

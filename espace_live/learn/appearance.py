@@ -150,10 +150,16 @@ class AppearanceModel:
         """
         from espace_live.learn.shape_pose import delta_basis
 
-        d = delta_basis(self.Ps, self.shape_pose, self.ref_shape,
-                        _pose_weights(self.n_points, self.pose_points))
+        d = delta_basis(self.Ps, self.shape_pose, self.ref_shape, self.pose_weights)
         d.setflags(write=False)
         return d
+
+    @cached_property
+    def pose_weights(self) -> np.ndarray:
+        """(n,) the pose fit's point weights (``mesh.pose_weights`` of ``pose_points``)."""
+        w = _pose_weights(self.n_points, self.pose_points)
+        w.setflags(write=False)
+        return w
 
     @cached_property
     def pose_generators(self) -> np.ndarray:
@@ -162,7 +168,7 @@ class AppearanceModel:
         (:func:`~espace_live.learn.shape_pose.generators`, flattened like ``Ps``'s rows)."""
         from espace_live.learn.shape_pose import generators
 
-        e, _ = generators(self.ref_shape, _pose_weights(self.n_points, self.pose_points))
+        e, _ = generators(self.ref_shape, self.pose_weights)
         g = np.ascontiguousarray(e.reshape(4, -1).T, np.float32)
         g.setflags(write=False)
         return g
@@ -614,8 +620,7 @@ def normalise(model: AppearanceModel, pts: np.ndarray) -> tuple[np.ndarray, np.n
     """
     p = _points(model, pts)
     batch = p[None] if p.ndim == 2 else p
-    weights = _pose_weights(model.n_points, model.pose_points)
-    sims = similarities_to(batch, model.ref_shape, weights=weights)
+    sims = similarities_to(batch, model.ref_shape, weights=model.pose_weights)
     x = _apply(sims, batch).reshape(len(batch), -1).astype(np.float32)
     det = sims[:, 0, 0] ** 2 + sims[:, 1, 0] ** 2
     pose = np.empty_like(sims)

@@ -189,12 +189,8 @@ def build_decode_graph(
     shape_delta = g.op("Sub", [shape, ref])
     if model.shape_pose is not None:
         # Plus the pose change: a = Lᵀ b, then its generators at the reference shape.
-        from espace_live.learn.appearance import _pose_weights
-        from espace_live.learn.shape_pose import generators
-
-        e, _ = generators(model.ref_shape, _pose_weights(n, model.pose_points))
         lp = g.const("shape_pose", np.asarray(model.shape_pose, np.float32))
-        gen = g.const("pose_generators", e.reshape(4, 2 * n).astype(np.float32))
+        gen = g.const("pose_generators", model.pose_generators.T)
         moved = g.op("MatMul", [g.op("MatMul", [bs, lp]), gen])
         shape_delta = g.op("Add", [shape_delta,
                                    g.op("Reshape", [moved, g.shape("pts_d", (n, 2))])])

@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from espace_live.errors import UsageError
-from espace_live.face import mesh
 
 if TYPE_CHECKING:
     from espace_live.learn.appearance import AppearanceModel
@@ -272,16 +271,10 @@ def fit_shape_pose_across(
             x[:, (s + 1) * ks : (s + 2) * ks] = -own_b[s, ok]
             xs.append(x)
             ys.append(own_a[t, ok] - own_a[s, ok])
-    if not xs or sum(len(x) for x in xs) < 4 * ks:
-        raise UsageError("too few frames with a face to learn how expressions move the pose")
-    x = np.concatenate(xs)
-    y = np.concatenate(ys)
-    gram = x.T @ x
-    unit = float(np.trace(gram[:ks, :ks])) / ks
-    lam = np.full(len(gram), float(style_ridge) * unit)
-    lam[:ks] = float(ridge) * unit
-    sol = np.linalg.solve(gram + np.diag(lam), x.T @ y).reshape(n_styles + 1, ks, 4)
-    return sol[0].astype(np.float32), sol[1:].astype(np.float32)
+    ridges = np.full((n_styles + 1) * ks, float(style_ridge))
+    ridges[:ks] = float(ridge)
+    sol = _solve(xs, ys, ks, ridges).reshape(n_styles + 1, ks, 4)
+    return sol[0], sol[1:]
 
 
 def style_pose_change(style_pose: np.ndarray, b: np.ndarray, db: np.ndarray,
@@ -304,14 +297,18 @@ def style_pose_change(style_pose: np.ndarray, b: np.ndarray, db: np.ndarray,
     return np.asarray((bb + np.asarray(db, np.float64)) @ tgt - bb @ src)
 
 
-def _solve(xs: list[np.ndarray], ys: list[np.ndarray], ks: int, ridge: float) -> np.ndarray:
+def _solve(xs: list[np.ndarray], ys: list[np.ndarray], ks: int,
+           ridge: float | np.ndarray) -> np.ndarray:
+    """The ridge regression of ``ys`` on ``xs``; ``ridge`` per column (or one for all),
+    relative to the mean variance of the first ``ks`` columns (the shape codes)."""
     if not xs or sum(len(x) for x in xs) < 4 * ks:
         raise UsageError("too few frames with a face to learn how expressions move the pose")
     x = np.concatenate(xs)
     y = np.concatenate(ys)
     gram = x.T @ x
-    lam = float(ridge) * float(np.trace(gram)) / ks
-    return np.linalg.solve(gram + lam * np.eye(ks), x.T @ y).astype(np.float32)
+    lam = np.broadcast_to(np.asarray(ridge, np.float64), len(gram))
+    lam = lam * (float(np.trace(gram[:ks, :ks])) / ks)
+    return np.linalg.solve(gram + np.diag(lam), x.T @ y).astype(np.float32)
 
 
 def delta_basis(ps: np.ndarray, shape_pose: np.ndarray | None, ref_shape: np.ndarray,
@@ -372,5 +369,4 @@ def model_head_poses(app: AppearanceModel, poses: np.ndarray, y: np.ndarray) -> 
     if app.shape_pose is None:
         return np.asarray(poses, np.float64)
     b = np.asarray(y)[..., : app.Ks] / app.ws
-    return head_poses(poses, b, app.shape_pose, app.ref_shape,
-                      mesh.pose_weights(app.pose_points))
+    return head_poses(poses, b, app.shape_pose, app.ref_shape, app.pose_weights)
