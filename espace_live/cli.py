@@ -242,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--posture", choices=("off", "on", "auto"), default="off",
                        help="carry the head's posture in the model (auto: by validation)")
     train.add_argument("--bundle", type=_int_range(1, 15), default=3)
+    train.add_argument("--align", choices=("auto", "audio", "lips"), default="auto",
+                       help="match the takes by their audio, by the lips (takes without "
+                            "sound), or auto: the audio where every take has it (default)")
     train.add_argument("--debug", action="store_true")
 
     synth = sub.add_parser("synth", help="render a synthetic talking-face clip with ground truth")

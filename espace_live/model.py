@@ -33,7 +33,10 @@ from espace_live.face import mesh as face_mesh
 from espace_live.learn import export
 from espace_live.learn.appearance import AppearanceModel
 from espace_live.learn.bilinear import AsymmetricModel, SymmetricModel
+from espace_live.learn.mouth import PATCH_SIZE as MOUTH_PATCH_SIZE
+from espace_live.learn.mouth import MouthBank
 from espace_live.learn.posture import POSTURE_DIMS, PostureFrame
+from espace_live.prepared import memoised
 
 __all__ = [
     "ARRAYS_FILE",
@@ -236,6 +239,7 @@ def write_model_folder(
     posture: Mapping[str, Any] | None = None,
     identity: Mapping[str, Any] | None = None,
     style_pose: np.ndarray | None = None,
+    mouth_bank: MouthBank | None = None,
 ) -> dict[str, Any]:
     """Write a model folder: four graphs, ``arrays.npz`` and, last, ``manifest.json``.
 
@@ -364,6 +368,12 @@ def write_model_folder(
             raise UsageError(f"style_pose must be {(s_count, app.Ks, 4)} finite numbers, got "
                              f"{sp.shape}")
         arrays["shape_pose_style"] = sp
+    if mouth_bank is not None:
+        if mouth_bank.styles.size and int(mouth_bank.styles.max()) >= s_count:
+            raise UsageError("mouth_bank names a style the model does not have")
+        arrays["mouth_patches"] = np.asarray(mouth_bank.patches, np.uint8)
+        arrays["mouth_shapes"] = np.asarray(mouth_bank.shapes, np.float32)
+        arrays["mouth_styles"] = np.asarray(mouth_bank.styles, np.int16)
     graphs = {
         "encode": export.build_encode_graph(app, basis_dtype=basis_dtype),
         "decode": export.build_decode_graph(app, basis_dtype=basis_dtype),
@@ -499,6 +509,15 @@ class Model:
         sp = self.arrays.get("shape_pose_style")
         return None if sp is None else np.asarray(sp, np.float32)
 
+    @cached_property
+    def mouth_bank(self) -> MouthBank | None:
+        """The person's mouth interiors from the training takes (``learn.mouth``), or None
+        (folders written before them, or takes that never open the mouth)."""
+        if "mouth_patches" not in self.arrays:
+            return None
+        return MouthBank(self.arrays["mouth_patches"], self.arrays["mouth_shapes"],
+                         self.arrays["mouth_styles"])
+
     @property
     def posture_weight(self) -> float:
         p = self.manifest.get("posture")
@@ -522,7 +541,8 @@ class Model:
         from espace_live.face.tracker import build_tracker_model
 
         app = self.appearance
-        return build_tracker_model(
+        return memoised(
+            build_tracker_model,
             ref_shape=app.ref_shape,
             ref_size=app.ref_size,
             triangles=app.triangles,
@@ -572,6 +592,22 @@ class Model:
         """Run the style-residual graph: ``(S,)`` float32."""
         feed = {"bundle": np.ascontiguousarray(bundle, np.float32)}
         return np.asarray(self.session("style_residuals").run(None, feed)[0])
+
+
+def _check_mouth_bank(arrays: Mapping[str, np.ndarray], n_styles: int) -> None:
+    keys = ("mouth_patches", "mouth_shapes", "mouth_styles")
+    have = [k in arrays for k in keys]
+    if not any(have):
+        return
+    if not all(have):
+        raise _fail(f"{ARRAYS_FILE}: the mouth bank needs {', '.join(keys)} together")
+    p, sh, st = (arrays[k] for k in keys)
+    n = len(p)
+    w, h = MOUTH_PATCH_SIZE
+    if (p.shape != (n, h, w, 3) or p.dtype != np.uint8 or sh.shape != (n, 3)
+            or st.shape != (n,) or (n and not 0 <= int(st.min()) <= int(st.max()) < n_styles)):
+        raise _fail(f"{ARRAYS_FILE}: the mouth bank's arrays disagree ({p.shape}, {sh.shape}, "
+                    f"{st.shape}) or name a style the model does not have")
 
 
 def _fail(msg: str) -> ModelError:
@@ -868,6 +904,7 @@ def load_model(path: str | os.PathLike[str] | None = None) -> Model:
         raise _fail(f"{ARRAYS_FILE}: shape_pose_style is {arrays['shape_pose_style'].shape}, "
                     f"expected {want}")
 
+    _check_mouth_bank(arrays, dims["S"])
     appearance = _appearance_view(manifest, mesh, arrays)
     return Model(
         path=folder,

@@ -21,6 +21,7 @@ restylable face comes out as the very same object that went in.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import sys
 import time
 from collections.abc import Callable
@@ -32,7 +33,7 @@ import numpy as np
 from espace_live.autostyle import StyleEstimator, parse_mix
 from espace_live.control.state import Control, Mix
 from espace_live.errors import UsageError
-from espace_live.face.landmarker import Face, FaceLandmarker, box_iou
+from espace_live.face.landmarker import Face, FaceLandmarker, box_iou, load_kernels
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, Fit
 from espace_live.face.warp import sample_texture
 from espace_live.learn.appearance import (
@@ -46,6 +47,7 @@ from espace_live.learn.shape_pose import model_head_poses, style_pose_change
 from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.person import PersonCheck, person_check_for
+from espace_live.prepared import memoised
 from espace_live.samples import Samples
 from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
 
@@ -168,6 +170,11 @@ class Restyler:
         synthesised (after ``strength``), and returns the Δy to synthesise instead. The
         synthesis adds the styles' own pose share for the returned Δy and the frame's y
         (``Model.style_pose``; it moves the face even for a zero Δy when the styles differ).
+    inplace : bool
+        Write the restyled face into the pushed frame's own array (copying only the face's
+        box) instead of a copy of the whole frame. For callers that own their frames and do
+        not read them again (``espace-live run`` decodes each frame anew); default False: a
+        pushed frame is never changed.
 
     Attributes
     ----------
@@ -194,7 +201,9 @@ class Restyler:
         baseline: str | None = None,
         warn: Callable[[str], None] | None = None,
         delta_hook: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
+        inplace: bool = False,
     ) -> None:
+        self.inplace = bool(inplace)
         self.model = model if isinstance(model, Model) else load_model(model)
         m = self.model
         self.styles = tuple(m.styles)
@@ -361,16 +370,31 @@ class Restyler:
         not wait for it with its first frames queued, so ``espace-live run`` calls this before
         opening the input. Idempotent; nothing to do when the Restyler returns its input.
         """
-        if not self._identity or self.control.touched:
-            self._ensure_tracking()
+        if self._identity and not self.control.touched:
+            return
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+            # onnxruntime builds its sessions without the GIL: beside numba's own set-up, which
+            # the main thread pays meanwhile (measured: 0.25–0.3 s of the start-up saved).
+            jobs = [pool.submit(self._ensure_landmarker)]
             if self._person is not None:
-                self._person.prepare()
+                jobs.append(pool.submit(self._person.prepare))
+            load_kernels()
+            self._ensure_tracker()
+            for job in jobs:
+                job.result()
 
     # -- tracking ------------------------------------------------------------------------------
 
     def _ensure_tracking(self) -> None:
-        if self._tracker is None:
+        self._ensure_landmarker()
+        self._ensure_tracker()
+
+    def _ensure_landmarker(self) -> None:
+        if self._landmarker is None:
             self._landmarker = FaceLandmarker(tracking=True, max_faces=4)
+
+    def _ensure_tracker(self) -> None:
+        if self._tracker is None:
             self._tracker = EigenTracker(self.model.tracker_model,
                                          start_iterations=JUDGE_ITERATIONS)
 
@@ -617,9 +641,10 @@ class Restyler:
         image = entry.frame.image
         if self._synth is None or self._synth.shape != image.shape:
             if self._synthesis_mesh is None:
-                self._synthesis_mesh = build_synthesis_mesh(m.appearance.ref_shape,
-                                                            head=m.posture is not None)
-            self._synth = Synthesizer(self._synthesis_mesh, m.appearance.sampler, image.shape)
+                self._synthesis_mesh = memoised(build_synthesis_mesh, m.appearance.ref_shape,
+                                                head=m.posture is not None)
+            self._synth = Synthesizer(self._synthesis_mesh, m.appearance.sampler, image.shape,
+                                      mouth=m.mouth_bank)
         assert entry.pose is not None
         ka = m.appearance.K
         dx_ref, dg = delta_to_shape_texture(m.appearance, dy[:ka])
@@ -643,7 +668,8 @@ class Restyler:
             dst = dst @ head[:, :2].T.astype(np.float32) + head[:, 2].astype(np.float32)
         dg = dg * np.float32(self.texture_strength / entry.gain)
         out, _ = self._synth.render(image, fit.points, dst, entry.pose, dg, opacity=entry.fade,
-                                    head=head)
+                                    head=head, out=image if self.inplace else None,
+                                    target=self.target)
         return out
 
 

@@ -8,8 +8,10 @@ face that do not move. Inside the ring the input is warped piecewise-affinely, s
 closes pulls the skin below it up instead of leaving the old chin visible; at the ring the warp
 is the identity, so the feathered composite has no seam. The soft mask is defined once in the
 reference frame and warped with the face each frame. Where the restyled mouth opens wider than
-the input's, the input's mouth interior is stretched to the new opening and darkened towards a
-cavity colour in proportion to how much it was stretched.
+the input's, the input's mouth interior is stretched to the new opening and moved, in proportion
+to how much it was stretched, towards the person's own interior of a mouth of that shape in the
+target style (a bank from the training takes, :mod:`espace_live.learn.mouth`), or towards a dark
+cavity colour for a model without one.
 
 All of it runs as one pass over the destination mesh (:func:`~espace_live.face.warp.warp_blend`):
 each pixel reads the input once, the reference frame once (Δg and the soft mask share it) and
@@ -25,7 +27,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import Delaunay
 
 from espace_live.face import mesh
 from espace_live.face.warp import (
@@ -37,6 +38,7 @@ from espace_live.face.warp import (
     scatter_texture,
     warp_blend,
 )
+from espace_live.learn.mouth import MouthBank, MouthPicker
 
 #: Ring anchors: this many points around the face, at this fraction of the face size outside.
 RING_POINTS = 24
@@ -53,6 +55,12 @@ HEAD_MARGIN = 0.35
 HEAD_RING_POINTS = 32
 #: What a mouth opened wider than the input's is darkened towards (RGB).
 CAVITY_RGB = (40.0, 18.0, 20.0)
+#: How far the stretched interior moves towards the cavity colour per unit of stretch
+#: (1 − input opening / new opening).
+DARKEN = 0.75
+#: The same towards the person's own interior (:mod:`espace_live.learn.mouth`), capped at 1:
+#: a real interior replaces the stretched line fully once the mouth opens half again as wide.
+INTERIOR_GAIN = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,6 +136,8 @@ def build_synthesis_mesh(ref_shape: np.ndarray, *, head: bool = False) -> Synthe
         margin = RING_MARGIN + HEAD_MARGIN
         rings.append(_ring(centre, oval, HEAD_RING_POINTS, margin * size))
     pts = np.vstack([ref, *rings])
+    from scipy.spatial import Delaunay  # only when building (espace_live.prepared keeps it)
+
     tri = Delaunay(pts).simplices.astype(np.int32)
     inner = mesh.REGION_POSITIONS["inner_lips"]
     inner_set = set(inner.tolist())
@@ -163,11 +173,16 @@ class Synthesizer:
     texture_sampler : TextureSampler
         The appearance model's sampler (Δg lives in its reference frame).
     frame_shape : (H, W, 3)
+    mouth : MouthBank, optional
+        The person's mouth interiors (the model's, :attr:`~espace_live.model.Model.mouth_bank`).
     """
 
     def __init__(self, synthesis_mesh: SynthesisMesh, texture_sampler: TextureSampler,
-                 frame_shape: tuple[int, int, int]) -> None:
+                 frame_shape: tuple[int, int, int], *, mouth: MouthBank | None = None) -> None:
         self.mesh = synthesis_mesh
+        #: Picks the person's own mouth interior where the mouth opens wider (None: darken).
+        self.mouth = MouthPicker(mouth) if mouth is not None and len(mouth) else None
+        self._interior: np.ndarray | None = None
         self.sampler = texture_sampler
         h, w = frame_shape[:2]
         rw, rh = synthesis_mesh.mask_sampler.size
@@ -181,6 +196,7 @@ class Synthesizer:
         self._spans = np.zeros((h, 2), np.int32)
         self._dst = np.zeros((len(synthesis_mesh.ref_points), 2), np.float32)
         self._src = np.zeros_like(self._dst)
+        self._scratch: np.ndarray | None = None  # the box's input, when written in place
         self.shape = (h, w, 3)
         #: Seconds the last :meth:`render` spent in its one pass over the pixels (warp, Δg,
         #: soft mask and feathered blend together); the rest of it is per-frame set-up.
@@ -211,13 +227,14 @@ class Synthesizer:
         opacity: float = 1.0,
         out: np.ndarray | None = None,
         head: np.ndarray | None = None,
+        target: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """Warp the input face from ``src_points`` to ``dst_points``, add Δg, composite.
 
         Parameters
         ----------
         image : (H, W, 3) uint8 ndarray
-            The input frame (not modified).
+            The input frame (not modified, unless it is also ``out``).
         src_points, dst_points : (n, 2) ndarray
             The fitted and the restyled face points, x, y image pixels.
         pose : (2, 3) ndarray
@@ -227,10 +244,13 @@ class Synthesizer:
         opacity : float
             Scales the soft mask (the fade-in after a re-acquired track).
         out : (H, W, 3) uint8 ndarray, optional
-            Receives the result (default: a copy of ``image``).
+            Receives the result (default: a copy of ``image``); ``image`` itself writes the
+            face into the input frame, copying only the face's box.
         head : (2, 3) ndarray, optional
             An image similarity that moves the head: ``dst_points`` already carry it; with a
             head ring (:func:`build_synthesis_mesh`) the first ring follows it too.
+        target : (S,) ndarray, optional
+            The output's style weights: with a mouth bank, which style's interior to show.
 
         Returns
         -------
@@ -238,15 +258,32 @@ class Synthesizer:
         bbox : (x0, y0, x1, y1)
             The only region that may differ from ``image``.
         """
-        if out is None:
-            out = image.copy()
-        elif out is not image:
-            np.copyto(out, image)
         src = self.extended_points(np.asarray(src_points, np.float32), pose, self._src)
         dst = self.extended_points(np.asarray(dst_points, np.float32), pose, self._dst, head)
         box = mesh_bbox(np.vstack([src, dst]), shape=image.shape, margin=2)
+        if out is None:
+            out = image.copy()
+        elif out is image:
+            # Written in place: the warp reads a copy of the box alone (every source position
+            # of the mesh, and its bilinear neighbours, lies inside it), not of the frame.
+            if self._scratch is None:
+                self._scratch = np.empty_like(image)
+            x0, y0, x1, y1 = box
+            self._scratch[y0:y1, x0:x1] = image[y0:y1, x0:x1]
+            image = self._scratch
+        else:
+            np.copyto(out, image)
         spans = self._clip_spans(src[: self.mesh.n_face], box)
         darken = self._mouth_cavity(src, dst, box)
+        interior = None
+        if darken > 0 and self.mouth is not None and target is not None:
+            # The person's own mouth interior, shaped like the new mouth, under the lips.
+            if self._interior is None:
+                self._interior = np.zeros_like(out)
+            n = self.mesh.n_face
+            self.mouth.render(self.mouth.pick(dst[:n], target), dst[:n], self._interior, box)
+            interior = self._interior
+            darken = min(1.0, INTERIOR_GAIN * darken / DARKEN)
         if delta_texture is not None:
             scatter_texture(delta_texture, self._texel, out=self._ref)
             self._has_delta = True
@@ -257,7 +294,7 @@ class Synthesizer:
         warp_blend(image, src, dst, self.mesh.mask_sampler, self._ref, out=out, bbox=box,
                    spans=spans, opacity=max(float(opacity), 0.0),
                    cavity=self._cavity if darken > 0 else None, cavity_strength=darken,
-                   cavity_rgb=CAVITY_RGB)
+                   cavity_rgb=CAVITY_RGB, cavity_image=interior)
         self.last_composite_s = time.perf_counter() - t0
         return out, box
 
@@ -291,7 +328,7 @@ class Synthesizer:
         region.fill(0)
         poly = np.round((inner - (x0, y0)) * 16).astype(np.int32)
         cv2.fillPoly(region, [poly], 1, cv2.LINE_AA, 4)
-        return 0.75 * stretch
+        return DARKEN * stretch
 
 
 def _texel_index(sampler: TextureSampler, origin: np.ndarray,

@@ -26,13 +26,14 @@ from espace_live.errors import InputError, NoFaceError, UsageError
 from espace_live.face.landmarker import FaceLandmarker
 from espace_live.face.mesh import SUBSET
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
-from espace_live.learn import align, bilinear, capacity
+from espace_live.learn import align, bilinear, capacity, lips
 from espace_live.learn.appearance import (
     AppearanceModel,
     fit_appearance_codes,
     recode,
     truncate_appearance,
 )
+from espace_live.learn.mouth import build_mouth_bank
 from espace_live.learn.posture import posture_frame, training_postures
 from espace_live.learn.shape_pose import fit_shape_pose, fit_shape_pose_across, model_head_poses
 from espace_live.media.audio import read_audio
@@ -41,6 +42,8 @@ from espace_live.media.source import open_source
 from espace_live.model import fit_auto_style, write_model_folder
 from espace_live.person import identity_from_frames
 
+#: The shortest audio track the takes are aligned by (seconds).
+MIN_AUDIO_S = 0.5
 #: Share of a take's frames that may lack a face before training refuses it.
 MAX_MISSING = 0.2
 #: The "not this person" threshold is this many times the median of the tracker's residual on
@@ -107,6 +110,10 @@ class TrainOptions:
     bundle: int = 3
     reference: str | None = None
     dtw_band: float = 0.15
+    #: How the takes are matched frame to frame (DESIGN §1, "Takes without sound"): "audio"
+    #: (DTW of RASTA-PLP), "lips" (DTW of the mouth's measures, :mod:`espace_live.learn.lips`)
+    #: or "auto": the audio where every take has usable sound, else the lips.
+    align: str = "auto"
     #: Ridge of the content estimate, relative to each style block's largest singular value
     #: (docs/method.md: with the plain pseudo-inverse, held-out takes came out worse than
     #: untouched). None: cross-validated.
@@ -196,10 +203,22 @@ def landmark_take(take: Take, *, landmarker: FaceLandmarker | None = None) -> Ta
     return data
 
 
+#: The ways ``train`` can match the takes frame to frame (TrainOptions.align).
+ALIGNMENTS = ("auto", "audio", "lips")
+
+
+def has_sound(path: Path) -> bool:
+    """Whether a take has an audio track long enough to align by (:func:`audio_features`)."""
+    try:
+        return read_audio(path, sample_rate=16000).duration >= MIN_AUDIO_S
+    except InputError:
+        return False
+
+
 def audio_features(data: TakeData) -> None:
     """RASTA-PLP of the take's audio at 16 kHz, and the audio's offset from the first frame."""
     track = read_audio(data.take.path, sample_rate=16000)
-    if track.duration < 0.5:
+    if track.duration < MIN_AUDIO_S:
         raise InputError(
             f"{data.take.path}: the audio is too short to align ({track.duration:.2f} s)"
         )
@@ -360,23 +379,31 @@ def _identity_frames(takes: list[TakeData], *,
 
 
 def _shape_pose(app: AppearanceModel, data: list[TakeData], take_poses: list[np.ndarray],
-                paths: dict[str, np.ndarray], ref: TakeData) -> tuple[np.ndarray,
+                paths: dict[str, np.ndarray], ref: TakeData) -> tuple[np.ndarray | None,
                                                                      np.ndarray | None]:
     """L (learn.shape_pose) from the takes' codes, and each style's own share (S, Ks, 4) in the
-    takes' order: across the aligned takes when there are several; from each take on its own
-    when there is one (no style share then)."""
+    takes' order: across the aligned takes when there are several and enough frames; else
+    from each take on its own (no style share then); None where even that has too few frames
+    (a few seconds of takes against many shape modes)."""
     b = [d.codes[:, : app.Ks] / app.ws for d in data]
     weights = app.pose_weights
-    if len(data) < 2:
+    if len(data) >= 2:
+        n = ref.n_frames
+        cols = [align.columns_for_reference(paths[d.take.style], code, n) for d, code in
+                zip(data, b, strict=True)]
+        poses = [align.columns_for_reference(paths[d.take.style], p.reshape(len(p), 6), n)
+                 for d, p in zip(data, take_poses, strict=True)]
+        try:
+            return fit_shape_pose_across(np.stack(cols),
+                                         np.stack(poses).reshape(len(data), n, 2, 3),
+                                         app.ref_shape, weights, fps=ref.fps)
+        except UsageError:
+            pass  # too few aligned frames for every style's share (two short takes): below
+    try:
         return fit_shape_pose(b, take_poses, app.ref_shape, weights,
                               fps=[d.fps for d in data]), None
-    n = ref.n_frames
-    cols = [align.columns_for_reference(paths[d.take.style], code, n) for d, code in
-            zip(data, b, strict=True)]
-    poses = [align.columns_for_reference(paths[d.take.style], p.reshape(len(p), 6), n)
-             for d, p in zip(data, take_poses, strict=True)]
-    return fit_shape_pose_across(np.stack(cols), np.stack(poses).reshape(len(data), n, 2, 3),
-                                 app.ref_shape, weights, fps=ref.fps)
+    except UsageError:
+        return None, None  # too few frames even for the shared L: the shape change alone
 
 
 def train(
@@ -419,6 +446,15 @@ def train(
 
     if truth is not None and len(truth) != len(takes):
         raise UsageError("truth needs one entry per take")
+    if opts.align not in ALIGNMENTS:
+        raise UsageError(f"--align must be one of {', '.join(ALIGNMENTS)}, got {opts.align!r}")
+    alignment = opts.align
+    if alignment == "auto":
+        silent = [t for t in takes if not has_sound(t.path)]
+        alignment = "lips" if silent else "audio"
+        if silent:
+            say(f"{silent[0].path.name}{f' and {len(silent) - 1} more' if len(silent) > 1 else ''}"
+                " without usable sound: the takes are aligned by the lips")
     t0 = time.perf_counter()
     landmarker = FaceLandmarker(tracking=True, max_faces=1)
     data = []
@@ -429,7 +465,8 @@ def train(
         else:
             pts = np.asarray(truth[k].points, np.float32)
             d = TakeData(take=take, points=pts, fps=_fps(take.path), n_frames=len(pts))
-        audio_features(d)
+        if alignment == "audio":
+            audio_features(d)
         data.append(d)
     timings["landmarks_s"] = time.perf_counter() - t0
 
@@ -458,15 +495,24 @@ def train(
     for d in data:
         d.codes = fit.codes[start : start + d.n_frames]
         start += d.n_frames
+    say("the mouth's interior")
+    mouth_bank = build_mouth_bank([
+        (styles.index(d.take.style), pts, (f.image for f in _frames(d.take.path)))
+        for d, pts in zip(data, refined, strict=True)])
     timings["appearance_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    say("audio alignment")
+    say(f"{'audio' if alignment == 'audio' else 'lip'} alignment")
     ref = data[styles.index(ref_style)]
     cols = []
     paths = {}
     for k, d in enumerate(data):
-        if truth is None:
+        if truth is None and alignment == "lips":
+            pairs = (np.stack([np.arange(ref.n_frames)] * 2, axis=1) if d is ref else
+                     lips.align_by_lips(ref.points, d.points, fps_ref=ref.fps, fps_take=d.fps,
+                                        band=opts.dtw_band))
+            c = align.columns_for_reference(pairs, d.codes, ref.n_frames)
+        elif truth is None:
             c, pairs = aligned_columns(ref, d, band=opts.dtw_band)
         else:
             pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
@@ -550,11 +596,13 @@ def train(
         _identity_frames(data), landmarker=landmarker)
     timings["calibration_s"] = time.perf_counter() - t0
 
+    aligned_by = "ground truth" if truth is not None else alignment
     recon = bilinear.stack(y3) - asym.W.reshape(len(styles) * y3.shape[2], j) @ asym.B
     stats = {
         "takes": {d.take.style: {"frames": d.n_frames, "frames_without_face": d.missing,
                                  "fps": round(d.fps, 3)} for d in data},
         "reference": ref_style,
+        "alignment": aligned_by,
         "bundles": int(y3.shape[1]),
         "shape_variance_explained": round(float(app.shape_explained), 6),
         "texture_variance_explained": [round(float(v), 6) for v in app.texture_explained],
@@ -573,6 +621,7 @@ def train(
     html, assets = training_report(
         app=app, data=data, columns=columns, y3=y3, asymmetric=asym, paths=paths,
         ref=ref, residuals=own, threshold=threshold, styles=styles,
+        alignment=aligned_by,
     )
     manifest = write_model_folder(
         out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,
@@ -586,6 +635,9 @@ def train(
                  "texture_gain": round(float(gains[1]), 4)},
         posture=posture,
         style_pose=style_pose,
+        mouth_bank=mouth_bank,
     )
     timings["write_s"] = time.perf_counter() - t0
-    return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths}
+    return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths,
+            "take_points": {d.take.style: d.points for d in data},
+            "take_fps": {d.take.style: d.fps for d in data}}

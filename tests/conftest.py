@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -18,6 +19,10 @@ import pytest
 from espace_live.media.testclip import read_index, write_test_clip
 
 ROOT = Path(__file__).resolve().parent.parent
+
+# The tables loading a model builds are cached per user (espace_live.prepared); the tests keep
+# theirs apart from the user's own, shared by every test (and subprocess) of the session.
+os.environ.setdefault("ESPACE_LIVE_CACHE_DIR", tempfile.mkdtemp(prefix="espace-prepared-"))
 
 
 @pytest.fixture(scope="session")

@@ -56,6 +56,16 @@ def test_the_quick_bench_writes_every_section_its_json_plots_and_the_headline(
     pipe = results["pipeline"]["result"]
     assert pipe["sizes"]["640x480"]["file_pass_fps"] > 0 and pipe["startup"]["peak_rss_mib"] > 50
     assert (docs / "bench" / "pipeline_stages.png").stat().st_size > 1000
+    real = results["realface"]["result"]
+    if real.get("folder") != "absent":  # ../shared/realclips beside the checkout
+        happy = real["per_style"]["happy"]
+        assert real["alignment"] == "lips" and happy["ratio"] <= 0.35
+        luma = happy["inner_lip_luma"]
+        # The real smile shows teeth (a brighter mouth than the neutral input's); so must ours.
+        assert luma["real"] > luma["input"] + 15 and luma["output"] > luma["input"] + 15
+        assert all(r["restyled"] >= 0.95 * r["frames"] for r in real["unseen"].values())
+        assert all(r["restyled"] == 0 for r in real["strangers"].values())
+        assert (docs / "bench" / "realface_sheet.png").stat().st_size > 1000
     table = readme.read_text()
     assert "file → file at 640×480" in table and "residual ratio" in table
 

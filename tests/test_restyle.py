@@ -71,6 +71,21 @@ def test_identity_cases_return_the_input_arrays(model: Any, frames: list[Frame])
         assert all(o.image is f.image for o, f in zip(out, frames[:10], strict=True))
 
 
+def test_in_place_writes_the_same_pixels_into_the_frames_own_arrays(
+    model: Any, frames: list[Frame]
+) -> None:
+    clip = frames[:24]
+    copies = [Frame(f.image.copy(), f.pts, f.time_base, f.index) for f in clip]
+    safe = _run(Restyler(model, style="neutral", source_style="happy"), clip)
+    assert all(o.image is not f.image for o, f in zip(safe, clip, strict=True))
+    assert all(np.array_equal(f.image, c.image)  # the pushed frames are left as they were
+               for f, c in zip(clip, copies, strict=True))
+    inplace = _run(Restyler(model, style="neutral", source_style="happy", inplace=True), copies)
+    assert all(o.image is c.image for o, c in zip(inplace, copies, strict=True))
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(safe, inplace, strict=True))
+    assert sum(not np.array_equal(a.image, f.image) for a, f in zip(safe, clip, strict=True)) > 12
+
+
 def test_background_is_untouched(model: Any, frames: list[Frame], test_clip: Path) -> None:
     # DESIGN §3.5: the face mask is the hull of the source's and the truth's landmarks.
     source = np.load(test_clip.with_suffix(".npz"))["landmarks"]

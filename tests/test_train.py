@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from espace_live.cli import main
-from espace_live.errors import UsageError
+from espace_live.errors import InputError, UsageError
 from espace_live.face.mesh import LOWER_LIP_INNER, SUBSET, UPPER_LIP_INNER
 from espace_live.learn.report import alignment_error
 from espace_live.model import load_model
@@ -184,3 +184,46 @@ def test_the_oracle_trains_on_the_truth_and_aligns_by_content_time(
     assert result["training"]["refine_rounds"] == 0  # ground-truth points need no refining
     with pytest.raises(UsageError, match="one entry per take"):
         train(takes, tmp_path / "bad", truth=truth[:1])
+
+
+def _silent_copy(src: Path, dst: Path) -> Path:
+    """The take's video stream alone (a webcam without a microphone)."""
+    import av
+
+    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+        stream = out.add_stream_from_template(inp.streams.video[0])
+        for pkt in inp.demux(inp.streams.video[0]):
+            if pkt.dts is None:
+                continue
+            pkt.stream = stream
+            out.mux(pkt)
+    return dst
+
+
+def test_silent_takes_train_aligned_by_the_lips(takes: list[Take], tmp_path: Path) -> None:
+    silent = [Take(t.style, _silent_copy(t.path, tmp_path / t.path.name)) for t in takes]
+    said: list[str] = []
+    opts = TrainOptions(content_dim=8, shape_modes=12, texture_modes=4)
+    result = train(silent, tmp_path / "m", options=opts, progress=said.append)
+    notices = [m for m in said if "aligned by the lips" in m]
+    assert len(notices) == 1 and "without usable sound" in notices[0]
+    assert result["training"]["alignment"] == "lips"
+    assert "by DTW of the lips" in (tmp_path / "m" / "report.html").read_text()
+    ct_ref = np.load(takes[0].path.with_suffix(".npz"))["content_time"]
+    for take in takes[1:]:
+        ct = np.load(take.path.with_suffix(".npz"))["content_time"]
+        assert alignment_error(result["frame_pairs"][take.style], ct_ref, ct, 30.0) <= 2.0
+    assert tuple(load_model(tmp_path / "m").styles) == STYLES
+    with pytest.raises(InputError, match="no audio track"):
+        train(silent, tmp_path / "m2", options=TrainOptions(align="audio"))
+    with pytest.raises(UsageError):
+        train(takes, tmp_path / "m3", options=TrainOptions(align="mouth"))
+
+
+def test_lips_can_be_asked_for_when_the_takes_have_sound(takes: list[Take],
+                                                         tmp_path: Path) -> None:
+    code = main(["train", *[f"--take={t.style}={t.path}" for t in takes], "--align", "lips",
+                 "--content-dim", "8", "--shape-modes", "12", "--texture-modes", "4",
+                 "-o", str(tmp_path / "m")])
+    assert code == 0
+    assert load_model(tmp_path / "m").manifest["training"]["alignment"] == "lips"

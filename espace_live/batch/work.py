@@ -212,7 +212,7 @@ def run_task(task: Task) -> TaskResult:
                                 source_style=opts.source_style, strength=opts.strength,
                                 lookahead=opts.lookahead,
                                 texture_strength=opts.texture_strength,
-                                absolute=opts.absolute,
+                                absolute=opts.absolute, inplace=True,
                                 warn=lambda m: _notice(f"{Path(task.input).name}: {m}"))
             restyler.prepare()
             stage = restyler

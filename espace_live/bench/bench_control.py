@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.bench.registry import Budget, register
-from espace_live.bench.timing import scratch_dir
+from espace_live.bench.timing import TimedStage, scratch_dir
 
 FRAMES = {"quick": 90, "full": 450, "long": 900}
 RUNS = {"quick": 1, "full": 5, "long": 9}
@@ -59,29 +59,6 @@ class _Watcher:
         self._thread.join(timeout=2)
 
 
-class _Timed:
-    """A stage that records when each push started, how long it took, and the filter thread's
-    own CPU time in it (which other processes' load does not inflate)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.rows: list[tuple[float, float, float]] = []
-
-    def push(self, frame: Any) -> list[Any]:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        out: list[Any] = self.inner.push(frame)
-        self.rows.append((t0, time.perf_counter() - t0, time.thread_time() - c0))
-        return out
-
-    def cpu_ms(self) -> dict[str, float]:
-        cpu = np.array([r[2] for r in self.rows[15:]] or [np.nan]) * 1000
-        return {"cpu_p50_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99))}
-
-    def flush(self) -> list[Any]:
-        out: list[Any] = self.inner.flush()
-        return out
-
-
 def interleaved_run(clip: Path, *, frames: int, window: float = 1.0) -> dict[str, Any]:
     """One paced run with the control server, a client watching ``/stream.mjpg`` in every other
     ``window`` seconds: the filter's p50/p99 watched and not, under the same machine load."""
@@ -97,7 +74,7 @@ def interleaved_run(clip: Path, *, frames: int, window: float = 1.0) -> dict[str
     restyler.control.attach()
     restyler.prepare()
     live = LiveStage(restyler)
-    stage = _Timed(live)
+    stage = TimedStage(live)
     watched: list[tuple[float, float]] = []
     done = threading.Event()
     with ControlServer(restyler.control, live.slot, figures=live.figures) as server:
@@ -149,7 +126,7 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
     src = PacedSource(LoopSource(clip, frames=frames))
     if not control:
         restyler.prepare()
-        timed = _Timed(restyler)
+        timed = TimedStage(restyler)
         stats = pipeline.run(src, NullSink(), stage=timed, drop="oldest")
         extra: dict[str, Any] = {}
     else:
@@ -161,7 +138,7 @@ def one_run(clip: Path, *, frames: int, control: bool) -> dict[str, Any]:
         stage = LiveStage(restyler)
         with ControlServer(restyler.control, stage.slot, figures=stage.figures) as server:
             watcher = _Watcher(server.port)
-            timed = _Timed(stage)
+            timed = TimedStage(stage)
             try:
                 stats = pipeline.run(src, NullSink(), stage=timed, drop="oldest")
             finally:

@@ -7,8 +7,9 @@
 2. Two minutes of the same loop paced at 1× real time into a live encoder: latency from arrival
    to output per frame, and each minute's median against the first minute's (≤ 20 % apart).
 
-Under the ``quick`` and ``full`` budgets it does a scaled-down run (3,000 frames; 20 s paced),
-so that the code path is exercised, and says so in its section.
+Under the ``quick`` and ``full`` budgets it does a scaled-down run (``full``: 3,000 frames and
+20 s paced; ``quick``: 300 frames and 4 s), so that the code path is exercised, and says so in
+its section.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from espace_live.bench.timing import scratch_dir
 from espace_live.media.frames import Frame
 from espace_live.media.source import AudioPacket, Source, open_source
 
-FRAMES = {"quick": 600, "full": 3000, "long": 54_000}
-PACED_S = {"quick": 10.0, "full": 20.0, "long": 120.0}
+FRAMES = {"quick": 300, "full": 3000, "long": 54_000}
+PACED_S = {"quick": 4.0, "full": 20.0, "long": 120.0}
 
 
 def rss_mib() -> float:
@@ -176,7 +177,7 @@ def bench_long(budget: Budget) -> dict[str, Any]:
 
     with scratch_dir() as name:
         tmp = Path(name)
-        clip = make_clip(tmp / "loop.mp4", size=(640, 480), quick=False)
+        clip = make_clip(tmp / "loop.mp4", size=(640, 480), quick=budget == "quick")
         memory = memory_run(clip, frames=FRAMES[budget])
         paced = paced_run(clip, tmp, seconds=PACED_S[budget])
     return {"budget": budget, "memory": memory, "paced": paced}

@@ -6,14 +6,20 @@
   over the restyling file → file runs;
 - latency from a frame's arrival to its output, with look-ahead 0 and 1, from a source paced
   at 1× real time into the encoder a pipe or virtual camera gets (ultrafast, zerolatency);
-- start-up: ``espace-live run`` in a fresh process (warm numba cache) from launch to the first
-  bytes of video on its stdout, and that process's peak memory.
+- start-up, as whole ``espace-live run`` commands in fresh processes: what restyling adds over
+  ``--passthrough`` on a one-second clip with warm caches, the very first run (empty numba and
+  prepared-table caches, as after ``pip install``), launch to the first frame out with a source
+  that delivers in real time from launch, and a four-second 1280×720 clip as whole commands;
+- the filter's time per frame for the same face in a 640×480 and a 1920×1080 frame, and its
+  thread's CPU share of one core with a 30 fps live source at 1280×720.
 """
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -21,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.bench.registry import Budget, register
-from espace_live.bench.timing import scratch_dir, time_run
+from espace_live.bench.timing import TimedStage, scratch_dir, time_run
 
 SIZES: dict[str, tuple[tuple[int, int], ...]] = {
     "quick": ((640, 480),),
@@ -32,6 +38,10 @@ SIZES: dict[str, tuple[tuple[int, int], ...]] = {
 TEXT = ("The quick brown fox jumps over the lazy dog, and then it runs back home "
         "before the rain begins.")
 QUICK_TEXT = "The quick brown fox jumps over the lazy dog."
+#: About one second: start-up, not frames, is what a whole command of it measures.
+SHORT_TEXT = "Hello there."
+#: About four seconds, the acceptance's short 1280×720 clip.
+FOUR_SECONDS_TEXT = "The quick brown fox jumps over the lazy dog again."
 STAGES = ("decode", "track", "restyle", "synthesis", "composite", "encode")
 
 
@@ -39,19 +49,22 @@ def _pct(values: Any, q: float) -> float:
     return float(np.percentile(values, q) * 1000) if values else float("nan")
 
 
-def make_clip(path: Path, *, size: tuple[int, int], quick: bool) -> Path:
+def make_clip(path: Path, *, size: tuple[int, int], quick: bool = False,
+              text: str | None = None) -> Path:
     """A synthetic-actor clip (happy, with speech) of one sentence at ``size``."""
     from espace_live.synth.clip import render_clip
 
-    render_clip(path, style="happy", text=QUICK_TEXT if quick else TEXT, seed=11, size=size)
+    render_clip(path, style="happy", text=text or (QUICK_TEXT if quick else TEXT), seed=11,
+                size=size)
     return path
 
 
 def _restyler(*, lookahead: int | None = None) -> Any:
     from espace_live.restyle import Restyler
 
+    # In place, as `espace-live run` does with the frames it decodes.
     return Restyler(None, style="neutral", source_style="happy", lookahead=lookahead,
-                    warn=lambda _m: None)
+                    warn=lambda _m: None, inplace=True)
 
 
 def throughput(clip: Path, tmp: Path, *, runs: int) -> dict[str, Any]:
@@ -98,13 +111,26 @@ def latency(clip: Path, tmp: Path, *, lookahead: int) -> dict[str, float]:
             "dropped": stats.dropped, "frames": stats.frames_out}
 
 
-def startup(clip: Path) -> dict[str, float]:
-    """Launch → first video bytes on stdout of ``espace-live run``, and its peak RSS (MiB)."""
-    cmd = [sys.executable, "-m", "espace_live", "run", str(clip), "-o", "-", "-f", "nut",
-           "--style", "neutral", "--from", "happy"]
+def _command(clip: Path | str, *, passthrough: bool = False) -> list[str]:
+    cmd = [sys.executable, "-m", "espace_live", "run", str(clip), "-o", "-", "-f", "nut"]
+    return cmd + (["--passthrough"] if passthrough else ["--style", "neutral", "--from", "happy"])
+
+
+def whole_command(clip: Path, *, passthrough: bool = False, env: dict[str, str] | None = None,
+                  paced: bool = False) -> dict[str, float]:
+    """One ``espace-live run`` in a fresh process: launch → first video bytes on its stdout,
+    launch → exit, and its peak RSS (MiB). ``paced``: the clip reaches its stdin at 1× real
+    time from launch, as a live source's frames would."""
+    cmd = _command("-" if paced else clip, passthrough=passthrough)
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.PIPE if paced else subprocess.DEVNULL,
+                            env={**os.environ, **(env or {})})
     assert proc.stdout is not None
+    feeder = None
+    if paced:
+        feeder = threading.Thread(target=_feed_paced, args=(clip, proc.stdin), daemon=True)
+        feeder.start()
     first = proc.stdout.read(1)
     first_s = time.perf_counter() - t0
     # The child's own high-water mark (VmHWM restarts at exec; getrusage of a child forked
@@ -114,8 +140,135 @@ def startup(clip: Path) -> dict[str, float]:
         peak = max(peak, _peak_rss_mib(proc.pid))
     if proc.wait() != 0 or not first:
         raise RuntimeError(f"espace-live run exited with {proc.returncode}")
+    if feeder is not None:
+        feeder.join()
     return {"first_frame_s": first_s, "total_s": time.perf_counter() - t0,
             "peak_rss_mib": peak}
+
+
+def _feed_paced(clip: Path, pipe: Any) -> None:
+    """Write ``clip`` as NUT into ``pipe``, each video packet when its time has come."""
+    import av
+
+    t0 = time.perf_counter()
+    try:
+        with av.open(str(clip)) as inp, av.open(pipe, "w", format="nut") as out:
+            streams = {s.index: out.add_stream_from_template(s) for s in inp.streams
+                       if s.type in ("video", "audio")}
+            for pkt in inp.demux(*[inp.streams[i] for i in streams]):
+                if pkt.dts is None:
+                    continue
+                if pkt.stream.type == "video" and pkt.pts is not None:
+                    delay = t0 + float(pkt.pts * pkt.time_base) - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                pkt.stream = streams[pkt.stream.index]
+                out.mux(pkt)
+                pipe.flush()
+    except (BrokenPipeError, OSError):
+        pass  # the reader gave up; its exit status says why
+    finally:
+        pipe.close()
+
+
+def startup(short: Path, tmp: Path, *, runs: int, cold: bool) -> dict[str, Any]:
+    """Start-up as whole commands (see the module docstring); medians of ``runs``."""
+    rows: dict[str, list[dict[str, float]]] = {"restyle": [], "pass": [], "paced": []}
+    for _ in range(runs):
+        rows["pass"].append(whole_command(short, passthrough=True))
+        rows["restyle"].append(whole_command(short))
+        rows["paced"].append(whole_command(short, paced=True))
+    out: dict[str, Any] = {
+        k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in rows.items()}
+    out["added_s"] = out["restyle"]["total_s"] - out["pass"]["total_s"]
+    # The same figures as the headline's start-up line always gave.
+    out["first_frame_s"] = out["restyle"]["first_frame_s"]
+    out["peak_rss_mib"] = out["restyle"]["peak_rss_mib"]
+    if cold:
+        env = {"NUMBA_CACHE_DIR": str(tmp / "numba-cold"),
+               "ESPACE_LIVE_CACHE_DIR": str(tmp / "prepared-cold")}
+        out["cold"] = whole_command(short, env=env)
+    return out
+
+
+def four_seconds(clip: Path, *, runs: int) -> dict[str, Any]:
+    """A short 1280×720 clip as whole commands, restyle and passthrough interleaved."""
+    totals: dict[str, list[float]] = {"restyle": [], "pass": []}
+    for _ in range(runs):
+        totals["pass"].append(whole_command(clip, passthrough=True)["total_s"])
+        totals["restyle"].append(whole_command(clip)["total_s"])
+    med = {k: float(np.median(v)) for k, v in totals.items()}
+    return {"restyle_s": med["restyle"], "pass_s": med["pass"],
+            "ratio": med["pass"] / med["restyle"], "seconds": _seconds(clip)}
+
+
+def _seconds(clip: Path) -> float:
+    from espace_live.media.source import open_source
+
+    with open_source(str(clip)) as src:
+        return float((src.video.frames or 0) / (src.video.fps or 30.0))
+
+
+def same_face(clip: Path, *, frames: int) -> dict[str, dict[str, float]]:
+    """The filter's ms per frame for the same face centred in 640×480 and 1920×1080 frames."""
+    from espace_live.media.frames import Frame
+    from espace_live.media.source import open_source
+
+    images: list[np.ndarray] = []
+    with open_source(str(clip)) as src:
+        for item in src:
+            if isinstance(item, Frame):
+                images.append(item.image)
+                if len(images) == frames:
+                    break
+    out = {}
+    for w, h in ((640, 480), (1920, 1080)):
+        canvas = [_centred(img, (w, h)) for img in images]
+        stage = _restyler()
+        stage.prepare()
+        times = []
+        for i, img in enumerate(canvas):
+            frame = Frame(img.copy(), i, None, i)  # in place: each push gets its own frame
+            t0 = time.perf_counter()
+            stage.push(frame)
+            times.append(time.perf_counter() - t0)
+        stage.flush()
+        times = times[10:]
+        out[f"{w}x{h}"] = {"p50": _pct(times, 50), "p99": _pct(times, 99)}
+    out["ratio"] = {"p50": out["1920x1080"]["p50"] / out["640x480"]["p50"]}
+    return out
+
+
+def _centred(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    ih, iw = image.shape[:2]
+    canvas = np.empty((h, w, 3), np.uint8)
+    canvas[:] = np.median(image[:, :4].reshape(-1, 3), axis=0).astype(np.uint8)
+    y0, x0 = (h - ih) // 2, (w - iw) // 2
+    canvas[y0 : y0 + ih, x0 : x0 + iw] = image
+    return canvas
+
+
+def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
+    """The filter thread's CPU with a 1× paced (camera-like) source into a live encoder."""
+    from espace_live import pipeline
+    from espace_live.media.camera import PacedSource
+    from espace_live.media.sink import AvSink, default_encoder
+    from espace_live.media.source import open_source
+
+    stage = TimedStage(_restyler())
+    stage.prepare()
+    with open_source(str(clip)) as inner:
+        src = PacedSource(inner)
+        fps = float(src.video.fps or 30.0)
+        sink = AvSink(str(tmp / "cpu.nut"), kind="file", format="nut",
+                      encoder=default_encoder("pipe", "nut"), fps=fps)
+        t0 = time.perf_counter()
+        stats = pipeline.run(src, sink, stage=stage, drop="oldest")
+        wall = time.perf_counter() - t0
+    cpu = [r[2] for r in stage.rows]
+    return {**stage.cpu_ms(), "fps": fps, "frames": stats.frames_out, "dropped": stats.dropped,
+            "share": float(np.sum(cpu) / wall), "size": f"{src.video.width}x{src.video.height}"}
 
 
 def _peak_rss_mib(pid: int) -> float:
@@ -161,9 +314,50 @@ def _render(result: dict[str, Any]) -> str:
         + "; ".join(f"look-ahead {k}: p50 {v['p50']:.1f}, p99 {v['p99']:.1f}"
                     f" ({v['dropped']} dropped)" for k, v in lat.items()) + ".",
         "",
-        f"Start-up of `espace-live run` (warm numba cache): first frame out after "
-        f"{su['first_frame_s']:.2f} s; peak memory {su['peak_rss_mib']:.0f} MiB.",
+        "Start-up, whole `espace-live run` commands in fresh processes (medians):",
+        "",
+        "| | restyle | `--passthrough` | added by restyling | target |",
+        "|---|---|---|---|---|",
+        f"| a {su['clip_s']:.1f}-second 640×480 clip, launch → exit, warm caches | "
+        f"{su['restyle']['total_s']:.2f} s | {su['pass']['total_s']:.2f} s | "
+        f"**{su['added_s']:+.2f} s** | ≤ +0.5 s |",
     ]
+    if "cold" in su:
+        cold = su["cold"]["total_s"]
+        lines.append(
+            f"| the same, the very first run (empty numba and prepared-table caches) | "
+            f"{cold:.2f} s | | **{cold - su['pass']['total_s']:+.2f} s** | ≤ +15 s |")
+    lines.append(
+        f"| launch → first frame out, warm caches | {su['restyle']['first_frame_s']:.2f} s | "
+        f"{su['pass']['first_frame_s']:.2f} s | | |")
+    lines.append(
+        f"| launch → first frame out, the clip arriving at 1× from launch (a live source) | "
+        f"{su['paced']['first_frame_s']:.2f} s | | | |")
+    four = result.get("four_seconds")
+    if four:
+        lines.append(
+            f"| a {four['seconds']:.1f}-second 1280×720 clip, launch → exit | "
+            f"{four['restyle_s']:.2f} s | {four['pass_s']:.2f} s | ratio **{four['ratio']:.2f}** "
+            "| ≥ 0.75 |")
+    lines += ["", f"Peak memory of the restyling command: {su['peak_rss_mib']:.0f} MiB."]
+    face = result.get("same_face")
+    if face:
+        lines += [
+            "",
+            "The filter's time per frame (one `push`, in place) for the same face centred in a "
+            f"640×480 and a 1920×1080 frame: p50 {face['640x480']['p50']:.2f} → "
+            f"{face['1920x1080']['p50']:.2f} ms (**{face['ratio']['p50']:.2f}×**; target ≤ 1.3×), "
+            f"p99 {face['640x480']['p99']:.2f} → {face['1920x1080']['p99']:.2f} ms.",
+        ]
+    cpu = result.get("live_cpu")
+    if cpu:
+        lines += [
+            "",
+            f"The filter thread's CPU with a {cpu['fps']:.0f} fps live source at {cpu['size']} "
+            f"(paced at 1×, into the live encoder): **{100 * cpu['share']:.1f} % of one core** "
+            f"(target ≤ 25 %); per frame p50 {cpu['cpu_p50_ms']:.2f} ms, p99 "
+            f"{cpu['cpu_p99_ms']:.2f} ms; {cpu['dropped']} dropped.",
+        ]
     return "\n".join(lines)
 
 
@@ -192,5 +386,15 @@ def bench_pipeline(budget: Budget) -> dict[str, Any]:
         for (w, h), clip in clips.items():
             sizes[f"{w}x{h}"] = throughput(clip, tmp, runs=runs)
         lat = {str(k): latency(small, tmp, lookahead=k) for k in (0, 1)}
-        su = startup(small)
-    return {"sizes": sizes, "latency_ms": lat, "startup": su, "runs": runs}
+        short = make_clip(tmp / "short.mp4", size=(640, 480), text=SHORT_TEXT)
+        su = startup(short, tmp, runs=runs, cold=not quick)
+        su["clip_s"] = _seconds(short)
+        result: dict[str, Any] = {"sizes": sizes, "latency_ms": lat, "startup": su,
+                                  "runs": runs}
+        result["same_face"] = same_face(small, frames=30 if quick else 150)
+        big = clips.get((1280, 720), small)
+        result["live_cpu"] = live_cpu(big, tmp)
+        if not quick:
+            four = make_clip(tmp / "four.mp4", size=(1280, 720), text=FOUR_SECONDS_TEXT)
+            result["four_seconds"] = four_seconds(four, runs=runs)
+    return result

@@ -1,11 +1,11 @@
 """Benchmark ``restyle``: quality against the ``--as`` truth and the baselines, tracking, speed.
 
 For every synthetic actor (``synth.actors``; ``quick``: the astronaut with the shipped
-``models/default`` and one short clip) a model is trained with ``espace-live train``'s
-defaults on takes of ``alice`` in three styles, and an oracle (DESIGN §3.5: the same trainer
-fed the takes' ground-truth points and alignment); clips of other passages are restyled for
-every source → target pair, with the source style given and ``auto``, and measured as DESIGN
-§3.5 defines, on the restyled frames before encoding:
+``models/default``, two styles and 60 frames: a smoke run) a model is trained with
+``espace-live train``'s defaults on takes of ``alice`` in three styles, and an oracle
+(DESIGN §3.5: the same trainer fed the takes' ground-truth points and alignment); clips of
+other passages are restyled for every source → target pair, with the source style given and
+``auto``, and measured as DESIGN §3.5 defines, on the restyled frames before encoding:
 
 - per actor, the stage table of :mod:`espace_live.bench.stages` (warp to the true points, the
   ideal change with true points and with our tracking, the model with true points and with our
@@ -43,7 +43,10 @@ PASSAGES: dict[str, tuple[str, ...]] = {
     "long": ("piper", "walrus", "northwind"),
 }
 #: Frames of each clip measured (None: all).
-FRAMES: dict[str, int | None] = {"quick": 120, "full": 150, "long": None}
+FRAMES: dict[str, int | None] = {"quick": 60, "full": 150, "long": None}
+#: Styles restyled into one another (None: all of STYLES): ``quick`` is a smoke run of every
+#: measurement (two pairs), not a figure to quote.
+PAIR_STYLES: dict[str, int | None] = {"quick": 2, "full": None, "long": None}
 VARIANTS = ("given", "auto", "constant", "absolute")
 MEASURED = ("given", "auto", "input")  # output landmarks, mouth sync, jitter
 
@@ -227,7 +230,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
     else:
         model = load_model(trained_on(TRAIN_PASSAGE, STYLES, actor=actor).folder)
         oracle = load_model(trained_on(TRAIN_PASSAGE, STYLES, actor=actor, oracle=True).folder)
-    styles = [s for s in STYLES if s in model.styles]
+    styles = [s for s in STYLES if s in model.styles][: PAIR_STYLES[budget]]
     frames = FRAMES[budget]
     moves_head = get_actor(actor).posture > 0
     pairs: dict[str, dict[str, float]] = {}

@@ -198,3 +198,81 @@ def feature_shift(input_lm: np.ndarray, truth_lm: np.ndarray,
                      "output": float(np.sqrt((d_o ** 2).sum(-1).mean())),
                      "share": float((d_o * d_t).sum() / den) if den > 0 else float("nan")}
     return out
+
+
+#: DESIGN §3.5's real-face features, in order.
+EXPRESSION_FEATURES = ("mouth width", "mouth corners below the eye line",
+                       "brows above the eye line", "inner-brow distance", "lip opening")
+_BROWS = tuple(mesh.REGIONS["right_brow"]) + tuple(mesh.REGIONS["left_brow"])
+
+
+def expression_features(landmarks: np.ndarray) -> np.ndarray:
+    """DESIGN §3.5's five pose-free features of each frame, in IOD.
+
+    Parameters
+    ----------
+    landmarks : (T, 468, 2) ndarray
+        x, y pixels; NaN rows where no face was found.
+
+    Returns
+    -------
+    (T, 5) float64 ndarray
+        :data:`EXPRESSION_FEATURES`: the mouth's width (p61–p291), the corners' mean height
+        below the eye line (the outer eye corners'), the brows' mean height above it, the
+        distance between the inner brow ends (p107/p55 and p336/p285) and the inner lips'
+        opening (p13–p14); NaN rows where the input's are.
+    """
+    f = _face_frame(landmarks)  # x along the eye line, y downwards, IOD units
+
+    def dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.asarray(np.linalg.norm(a - b, axis=-1))
+
+    inner_r = f[:, [107, 55]].mean(axis=1)
+    inner_l = f[:, [336, 285]].mean(axis=1)
+    return np.stack([
+        dist(f[:, 61], f[:, 291]),
+        f[:, [61, 291], 1].mean(axis=1),
+        -f[:, list(_BROWS), 1].mean(axis=1),
+        dist(inner_r, inner_l),
+        dist(f[:, 13], f[:, 14]),
+    ], axis=1)
+
+
+def feature_ratio(input_lm: np.ndarray, output_lm: np.ndarray, real_lm: np.ndarray) -> float:
+    """DESIGN §3.5's real-face feature ratio ``‖f(out) − f(real)‖ / ‖f(in) − f(real)‖``.
+
+    Each clip's :func:`expression_features` are averaged over its frames with a face (the
+    clips need not be aligned: the real recording is another take). 1 = no closer to the real
+    recording than the input, 0 = its expression.
+    """
+    f_in, f_out, f_real = (np.nanmean(expression_features(x), axis=0)
+                           for x in (input_lm, output_lm, real_lm))
+    den = float(np.linalg.norm(f_in - f_real))
+    return float(np.linalg.norm(f_out - f_real) / den) if den > 0 else float("nan")
+
+
+def inner_lip_luma(frames: Sequence[np.ndarray], landmarks: np.ndarray, *,
+                   min_pixels: int = 20) -> float:
+    """Mean luma (Rec. 601, 0..255) inside the inner-lip contour, over the frames where it
+    covers at least ``min_pixels``: what shows between the lips (teeth are bright, a shut or
+    dark mouth is not).
+
+    Parameters
+    ----------
+    frames : sequence of (H, W, 3) uint8 RGB ndarray
+    landmarks : (T, 468, 2) ndarray
+        x, y pixels; NaN rows where no face was found (skipped).
+    """
+    inner = list(mesh.REGIONS["inner_lips"])
+    values = []
+    for img, lm in zip(frames, np.asarray(landmarks), strict=False):
+        if np.isnan(lm[0, 0]):
+            continue
+        mask = np.zeros(img.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [np.round(lm[inner]).astype(np.int32)], 1)
+        sel = mask > 0
+        if int(sel.sum()) < min_pixels:
+            continue
+        luma = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        values.append(float(luma[sel].mean()))
+    return float(np.mean(values)) if values else float("nan")

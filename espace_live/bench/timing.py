@@ -42,6 +42,35 @@ def time_run(
         return pipeline.run(src, sink, stage=stage)
 
 
+class TimedStage:
+    """A stage that records when each push started, how long it took, and the filter thread's
+    own CPU time in it (which other processes' load does not inflate)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.rows: list[tuple[float, float, float]] = []
+
+    def prepare(self) -> None:
+        prepare = getattr(self.inner, "prepare", None)
+        if callable(prepare):
+            prepare()
+
+    def push(self, frame: Any) -> list[Any]:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        out: list[Any] = self.inner.push(frame)
+        self.rows.append((t0, time.perf_counter() - t0, time.thread_time() - c0))
+        return out
+
+    def cpu_ms(self, *, skip: int = 15) -> dict[str, float]:
+        """The filter thread's CPU per frame, p50 and p99 (ms), after ``skip`` warm-up frames."""
+        cpu = np.array([r[2] for r in self.rows[skip:]] or [np.nan]) * 1000
+        return {"cpu_p50_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99))}
+
+    def flush(self) -> list[Any]:
+        out: list[Any] = self.inner.flush()
+        return out
+
+
 def median_of(runs: int, fn: Callable[[], float]) -> dict[str, float]:
     """Call ``fn`` ``runs`` times; return its median, min and max."""
     values = [fn() for _ in range(runs)]

@@ -62,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
     results: dict[str, Path] = {}
     for style in targets:
         dst = out_dir / f"as_{style}.mp4"
-        stage = Restyler(model, style=style, source_style=DEMO_STYLE,
+        stage = Restyler(model, style=style, source_style=DEMO_STYLE, inplace=True,
                          warn=lambda m: print(f"espace-live: {m}", file=sys.stderr))
         with open_source(str(clip)) as src:
             sink = open_sink(str(dst), audio_stream=src.audio_stream, fps=src.video.fps)

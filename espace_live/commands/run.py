@@ -45,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
         stage = Restyler(args.model, style=args.style, source_style=args.source_style,
                          strength=args.strength, lookahead=args.lookahead,
                          texture_strength=args.texture_strength,
-                         absolute=args.absolute, warn=_notice)
+                         absolute=args.absolute, warn=_notice,
+                         inplace=True)  # the decoded frames are this command's own
     live = in_kind in ("camera", "network")
     drop: pipeline.DropPolicy = args.drop or ("oldest" if live else "never")
     timeout = args.timeout or STALL_TIMEOUT.get(in_kind)

@@ -16,6 +16,7 @@ def main(args: argparse.Namespace) -> int:
         content_dim=args.content_dim, style_dim=args.style_dim, bundle=args.bundle,
         reference=args.reference,
         posture={"off": False, "on": True, "auto": None}[args.posture],
+        align=args.align,
     )
     t0 = time.perf_counter()
     result = train(takes, args.output, options=options,

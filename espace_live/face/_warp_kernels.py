@@ -452,7 +452,7 @@ _SAFE_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 @njit(cache=True, nogil=True, fastmath=_SAFE_FASTMATH)
 def _warp_blend_kernel(
     image, src_pts, dst_pts, ref_pts, tris, ref_tex, out, spans, bx0, by0, bx1, by1,
-    opacity, cavity, cavity_k, cavity_rgb,
+    opacity, cavity, cavity_k, cavity_rgb, cavity_image, use_image,
 ):
     """The synthesis in one pass over the destination mesh (see ``warp.warp_blend``).
 
@@ -521,7 +521,9 @@ def _warp_blend_kernel(
                 for ch in range(3):
                     s = np.float32(_fixed_sum(image, u0, v0, u1, v1, ch, wts)) * scale
                     if dark:
-                        s += k * (np.float32(cavity_rgb[ch]) - s)
+                        c = (np.float32(cavity_image[y, x, ch]) if use_image
+                             else np.float32(cavity_rgb[ch]))
+                        s += k * (c - s)
                     g0 = ref_tex[iv, iu, ch]
                     gt = g0 + au * (ref_tex[iv, iu1, ch] - g0)
                     g1 = ref_tex[iv1, iu, ch]

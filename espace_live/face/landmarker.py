@@ -361,6 +361,12 @@ def _fixed_point_map(inv: np.ndarray, xy: np.ndarray, alpha: np.ndarray) -> None
             alpha[y, x] = (yi & 31) * 32 + (xi & 31)
 
 
+def load_kernels() -> None:
+    """Load this module's numba kernel now (and numba's own one-off set-up, ≈ 1 s on the first
+    kernel a process calls), with the argument types :class:`CropWarper` passes."""
+    _fixed_point_map(np.eye(3), np.empty((1, 1, 2), np.int16), np.empty((1, 1), np.uint16))
+
+
 class CropWarper:
     """Perspective-warps RGB frames into one model input size, as mediapipe's OpenCV path does.
 

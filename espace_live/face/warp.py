@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import ndimage
 
 from espace_live.errors import InputError
 from espace_live.face._warp_kernels import (
@@ -248,6 +247,8 @@ def build_sampler(
     rows, cols = np.nonzero(inside)
     index = np.full((h, w), -1, dtype=np.int32)
     index[rows, cols] = np.arange(len(rows), dtype=np.int32)
+    from scipy import ndimage  # only when building (espace_live.prepared keeps the result)
+
     _, (ir, ic) = ndimage.distance_transform_edt(~inside, return_indices=True)
     fill = np.ascontiguousarray(index[ir, ic], dtype=np.int32)
     # (Arrays stay writeable: numba compiles read-only arrays as a separate type.)
@@ -526,6 +527,8 @@ def reference_soft_mask(sampler: TextureSampler, *, feather_px: float) -> np.nda
         0 outside the texture, rising monotonically (smoothstep of the distance to the border)
         to 1 at ``feather_px`` and beyond.
     """
+    from scipy import ndimage
+
     padded = np.pad(sampler.mask, 1)  # the frame's border counts as outside
     dist = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
     return _ramp(dist, feather_px)
@@ -734,16 +737,17 @@ def warp_blend(
     cavity: np.ndarray | None = None,
     cavity_strength: float = 0.0,
     cavity_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    cavity_image: np.ndarray | None = None,
 ) -> np.ndarray:
     """Warp, add a texture change and blend with a soft mask, in one pass over the mesh.
 
     For each pixel centre inside the destination mesh (and ``bbox``, and ``spans``): the
     reference position ``r`` and the source position ``s`` through its triangle's affine maps;
     ``alpha = opacity · ref_texture[r, 3]``; where alpha > 0,
-    ``value = image(s)`` (bilinear), moved towards ``cavity_rgb`` by ``cavity_strength`` where
-    ``cavity`` is set, plus ``ref_texture[r, :3]``, clipped to 0..255; then
-    ``out = round(image + alpha · (value − image))``. One pass instead of a warp, a texture
-    render, a mask warp and a composite: each pixel is read and written once.
+    ``value = image(s)`` (bilinear), moved towards ``cavity_rgb`` (or ``cavity_image``) by
+    ``cavity_strength`` where ``cavity`` is set, plus ``ref_texture[r, :3]``, clipped to
+    0..255; then ``out = round(image + alpha · (value − image))``. One pass instead of a warp,
+    a texture render, a mask warp and a composite: each pixel is read and written once.
 
     Parameters
     ----------
@@ -768,6 +772,9 @@ def warp_blend(
     cavity_strength : float
         0..1, the share of ``cavity_rgb`` (0: no darkening).
     cavity_rgb : (3,) floats
+    cavity_image : (H, W, 3) uint8 ndarray, optional
+        A colour per pixel to move the cavity towards instead of ``cavity_rgb`` (the mouth's
+        interior from the person's own takes).
 
     Returns
     -------
@@ -795,13 +802,19 @@ def warp_blend(
         cavity = _NO_CAVITY
     elif cavity.shape != img.shape[:2] or cavity.dtype != np.uint8:
         raise InputError(f"cavity must be an {img.shape[:2]} uint8 array")
+    if cavity_image is not None and (cavity_image.shape != img.shape
+                                     or cavity_image.dtype != np.uint8):
+        raise InputError(f"cavity_image must be an {img.shape} uint8 array")
     _warp_blend_kernel(img, sp, dp, sampler.ref_points, sampler.triangles, ref_texture, out,
                        spans, x0, y0, x1, y1, float(opacity), cavity, strength,
-                       np.asarray(cavity_rgb, np.float32))
+                       np.asarray(cavity_rgb, np.float32),
+                       _NO_IMAGE if cavity_image is None else cavity_image,
+                       cavity_image is not None)
     return out
 
 
 _NO_CAVITY = np.zeros((1, 1), dtype=np.uint8)
+_NO_IMAGE = np.zeros((1, 1, 3), dtype=np.uint8)
 
 
 def scatter_texture(tex: np.ndarray, index: np.ndarray, *, out: np.ndarray) -> np.ndarray:

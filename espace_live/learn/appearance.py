@@ -33,6 +33,7 @@ from espace_live.errors import InputError, UsageError
 from espace_live.face import mesh
 from espace_live.face.geometry import generalized_procrustes, invert_similarity
 from espace_live.face.warp import TextureSampler, build_sampler, sample_texture
+from espace_live.prepared import memoised
 
 __all__ = [
     "AppearanceFit",
@@ -176,7 +177,7 @@ class AppearanceModel:
     @cached_property
     def sampler(self) -> TextureSampler:
         """The reference frame's texture sampler (built once, on first use)."""
-        s = build_sampler(self.ref_shape, self.triangles, size=self.ref_size)
+        s = memoised(build_sampler, self.ref_shape, self.triangles, size=self.ref_size)
         if s.n_pixels != self.n_pixels:
             raise InputError(
                 f"the reference mesh covers {s.n_pixels} pixels but the model has {self.n_pixels}"

@@ -51,6 +51,13 @@ def alignment_error(pairs: np.ndarray, ct_ref: np.ndarray, ct_take: np.ndarray,
     return float(np.nanmean(per_frame))
 
 
+_ALIGNED_BY = {
+    "audio": "DTW of their audio (RASTA-PLP)",
+    "lips": "DTW of the lips' openings and width (the takes have no usable sound)",
+    "ground truth": "their ground-truth content time (the oracle)",
+}
+
+
 def training_report(
     *,
     app: AppearanceModel,
@@ -63,6 +70,7 @@ def training_report(
     residuals: np.ndarray,
     threshold: float,
     styles: list[str],
+    alignment: str = "audio",
 ) -> tuple[str, dict[str, bytes]]:
     """Build the report HTML and its PNG files (name → bytes)."""
     assets: dict[str, bytes] = {}
@@ -135,7 +143,9 @@ truth, when present)</th><th>bilinear relative error</th></tr>
 {float(np.median(residuals)):.2f}; a face fitting worse than {threshold:.2f} is
 "not this person".</p>
 <h2>PCA spectra</h2><img src="spectra.png" alt="PCA spectra">
-<h2>Alignment</h2><img src="alignment.png" alt="DTW paths">
+<h2>Alignment</h2>
+<p>The takes were matched frame to frame by {html.escape(_ALIGNED_BY.get(alignment, alignment))}.
+</p><img src="alignment.png" alt="DTW paths">
 <h2>Style space</h2><img src="styles.png" alt="style space">
 <h2>Reconstruction error per take</h2><img src="reconstruction.png" alt="reconstruction error">
 </body></html>
