@@ -93,15 +93,18 @@ def throughput(clip: Path, tmp: Path, *, runs: int) -> dict[str, Any]:
     }
 
 
-def latency(clip: Path, tmp: Path, *, lookahead: int) -> dict[str, float]:
-    """Arrival → written, ms, through a 1× paced source into a live encoder."""
+def latency(clip: Path, tmp: Path, *, lookahead: int | None) -> dict[str, float]:
+    """Arrival → written, ms, through a 1× paced source into a live encoder; ``lookahead``
+    None: ``--passthrough``, the baseline of the same run."""
     from espace_live import pipeline
     from espace_live.media.camera import PacedSource
     from espace_live.media.sink import AvSink, default_encoder
     from espace_live.media.source import open_source
 
-    stage = _restyler(lookahead=lookahead)
-    stage.prepare()  # as `espace-live run` does before it opens a live input
+    stage = None
+    if lookahead is not None:
+        stage = _restyler(lookahead=lookahead)
+        stage.prepare()  # as `espace-live run` does before it opens a live input
     with open_source(str(clip)) as inner:
         src = PacedSource(inner)
         sink = AvSink(str(tmp / f"live{lookahead}.nut"), kind="file", format="nut",
@@ -271,6 +274,10 @@ def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
             "share": float(np.sum(cpu) / wall), "size": f"{src.video.width}x{src.video.height}"}
 
 
+def _latency_label(key: str) -> str:
+    return "`--passthrough`" if key == "passthrough" else f"look-ahead {key}"
+
+
 def _peak_rss_mib(pid: int) -> float:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -311,8 +318,19 @@ def _render(result: dict[str, Any]) -> str:
     lines += [
         "",
         "Latency from a frame's arrival (source paced at 1×) to its output, ms: "
-        + "; ".join(f"look-ahead {k}: p50 {v['p50']:.1f}, p99 {v['p99']:.1f}"
+        + "; ".join(f"{_latency_label(k)}: p50 {v['p50']:.1f}, p99 {v['p99']:.1f}"
                     f" ({v['dropped']} dropped)" for k, v in lat.items()) + ".",
+    ]
+    base = lat.get("passthrough")
+    if base:
+        frame_ms = 1000 / 30
+        lines += [
+            "",
+            f"Added by restyling, p50: look-ahead 0 **{lat['0']['p50'] - base['p50']:+.1f} ms** "
+            f"(target ≤ +8), look-ahead 1 **{lat['1']['p50'] - base['p50']:+.1f} ms** (target "
+            f"≤ one frame + 8 = +{frame_ms + 8:.1f}).",
+        ]
+    lines += [
         "",
         "Start-up, whole `espace-live run` commands in fresh processes (medians):",
         "",
@@ -386,6 +404,7 @@ def bench_pipeline(budget: Budget) -> dict[str, Any]:
         for (w, h), clip in clips.items():
             sizes[f"{w}x{h}"] = throughput(clip, tmp, runs=runs)
         lat = {str(k): latency(small, tmp, lookahead=k) for k in (0, 1)}
+        lat["passthrough"] = latency(small, tmp, lookahead=None)
         short = make_clip(tmp / "short.mp4", size=(640, 480), text=SHORT_TEXT)
         su = startup(short, tmp, runs=runs, cold=not quick)
         su["clip_s"] = _seconds(short)
