@@ -274,16 +274,17 @@ class Synthesizer:
         else:
             np.copyto(out, image)
         spans = self._clip_spans(src[: self.mesh.n_face], box)
-        darken = self._mouth_cavity(src, dst, box)
+        stretch = self._mouth_cavity(src, dst, box)
+        darken = DARKEN * stretch
         interior = None
-        if darken > 0 and self.mouth is not None and target is not None:
+        if stretch > 0 and self.mouth is not None and target is not None:
             # The person's own mouth interior, shaped like the new mouth, under the lips.
             if self._interior is None:
                 self._interior = np.zeros_like(out)
             n = self.mesh.n_face
             self.mouth.render(self.mouth.pick(dst[:n], target), dst[:n], self._interior, box)
             interior = self._interior
-            darken = min(1.0, INTERIOR_GAIN * darken / DARKEN)
+            darken = min(1.0, INTERIOR_GAIN * stretch)
         if delta_texture is not None:
             scatter_texture(delta_texture, self._texel, out=self._ref)
             self._has_delta = True
@@ -315,7 +316,7 @@ class Synthesizer:
 
     def _mouth_cavity(self, src: np.ndarray, dst: np.ndarray, box: tuple[int, ...]) -> float:
         """Where the new mouth opens wider than the input's, mark the stretched interior in the
-        cavity buffer; return how far to darken it (0: not at all)."""
+        cavity buffer; return the stretch, ``1 − input opening / new opening`` (0: none)."""
         up, lo = mesh.REGION_POSITIONS["inner_lips"][[5, 15]]  # points 13 and 14
         before = float(np.hypot(*(src[lo] - src[up])))
         after = float(np.hypot(*(dst[lo] - dst[up])))
@@ -328,7 +329,7 @@ class Synthesizer:
         region.fill(0)
         poly = np.round((inner - (x0, y0)) * 16).astype(np.int32)
         cv2.fillPoly(region, [poly], 1, cv2.LINE_AA, 4)
-        return DARKEN * stretch
+        return stretch
 
 
 def _texel_index(sampler: TextureSampler, origin: np.ndarray,

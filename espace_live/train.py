@@ -36,7 +36,7 @@ from espace_live.learn.appearance import (
 from espace_live.learn.mouth import build_mouth_bank
 from espace_live.learn.posture import posture_frame, training_postures
 from espace_live.learn.shape_pose import fit_shape_pose, fit_shape_pose_across, model_head_poses
-from espace_live.media.audio import read_audio
+from espace_live.media.audio import AudioTrack, read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
 from espace_live.model import fit_auto_style, write_model_folder
@@ -207,29 +207,38 @@ def landmark_take(take: Take, *, landmarker: FaceLandmarker | None = None) -> Ta
 ALIGNMENTS = ("auto", "audio", "lips")
 
 
-def has_sound(path: Path) -> bool:
-    """Whether a take has an audio track long enough to align by (:func:`audio_features`)."""
-    try:
-        return read_audio(path, sample_rate=16000).duration >= MIN_AUDIO_S
-    except InputError:
-        return False
+def take_audio(path: Path) -> AudioTrack:
+    """A take's audio at 16 kHz, to align by.
 
-
-def audio_features(data: TakeData) -> None:
-    """RASTA-PLP of the take's audio at 16 kHz, and the audio's offset from the first frame."""
-    track = read_audio(data.take.path, sample_rate=16000)
+    Raises
+    ------
+    InputError
+        The take has no audio track, or one shorter than :data:`MIN_AUDIO_S`.
+    """
+    track = read_audio(path, sample_rate=16000)
     if track.duration < MIN_AUDIO_S:
-        raise InputError(
-            f"{data.take.path}: the audio is too short to align ({track.duration:.2f} s)"
-        )
+        raise InputError(f"{path}: the audio is too short to align ({track.duration:.2f} s)")
+    return track
+
+
+def audio_features(data: TakeData, track: AudioTrack | None = None) -> None:
+    """RASTA-PLP of the take's audio (:func:`take_audio`, unless given), and the audio's offset
+    from the first frame."""
+    track = track or take_audio(data.take.path)
     data.features = align.rasta_plp(track.samples, sample_rate=track.sample_rate)
     data.audio_offset = track.offset
 
 
-def aligned_columns(ref: TakeData, take: TakeData, *, band: float) -> tuple[np.ndarray, np.ndarray]:
-    """Map a take onto the reference's frames; returns (columns (C, K), frame pairs (P, 2))."""
+def aligned_columns(ref: TakeData, take: TakeData, *, band: float,
+                    by: str = "audio") -> tuple[np.ndarray, np.ndarray]:
+    """Map a take onto the reference's frames by its audio or, ``by="lips"``, by its lips
+    (:func:`~espace_live.learn.lips.align_by_lips`); returns (columns (C, K), frame pairs
+    (P, 2))."""
     if take is ref:
         pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
+    elif by == "lips":
+        pairs = lips.align_by_lips(ref.points, take.points, fps_ref=ref.fps, fps_take=take.fps,
+                                   band=band)
     else:
         path, _ = align.align_takes(ref.features, take.features, band=band)
         pairs = align.frame_map(
@@ -449,8 +458,16 @@ def train(
     if opts.align not in ALIGNMENTS:
         raise UsageError(f"--align must be one of {', '.join(ALIGNMENTS)}, got {opts.align!r}")
     alignment = opts.align
-    if alignment == "auto":
-        silent = [t for t in takes if not has_sound(t.path)]
+    tracks: dict[Path, AudioTrack] = {}  # each take's audio, decoded once
+    if alignment != "lips":
+        silent = []
+        for take in takes:
+            try:
+                tracks[take.path] = take_audio(take.path)
+            except InputError:
+                if alignment == "audio":
+                    raise
+                silent.append(take)
         alignment = "lips" if silent else "audio"
         if silent:
             say(f"{silent[0].path.name}{f' and {len(silent) - 1} more' if len(silent) > 1 else ''}"
@@ -466,7 +483,7 @@ def train(
             pts = np.asarray(truth[k].points, np.float32)
             d = TakeData(take=take, points=pts, fps=_fps(take.path), n_frames=len(pts))
         if alignment == "audio":
-            audio_features(d)
+            audio_features(d, tracks[take.path])
         data.append(d)
     timings["landmarks_s"] = time.perf_counter() - t0
 
@@ -507,13 +524,8 @@ def train(
     cols = []
     paths = {}
     for k, d in enumerate(data):
-        if truth is None and alignment == "lips":
-            pairs = (np.stack([np.arange(ref.n_frames)] * 2, axis=1) if d is ref else
-                     lips.align_by_lips(ref.points, d.points, fps_ref=ref.fps, fps_take=d.fps,
-                                        band=opts.dtw_band))
-            c = align.columns_for_reference(pairs, d.codes, ref.n_frames)
-        elif truth is None:
-            c, pairs = aligned_columns(ref, d, band=opts.dtw_band)
+        if truth is None:
+            c, pairs = aligned_columns(ref, d, band=opts.dtw_band, by=alignment)
         else:
             pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
                                            truth[k].content_time)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from espace_live.errors import InputError
-from espace_live.face.mesh import SUBSET, subset
+from espace_live.face.mesh import subset, subset_positions
 from espace_live.learn import lips
 from espace_live.learn.report import alignment_error
 
@@ -46,7 +46,7 @@ def test_a_moods_constant_pull_on_the_mouth_does_not_move_the_path(points: np.nd
     # A smile widens the mouth throughout and a face may be nearer the camera: the features
     # are the take's own deviations, so neither changes them.
     moved = points * 1.3
-    corners = [int(np.flatnonzero(i == SUBSET)[0]) for i in (61, 291)]
+    corners = subset_positions((61, 291))
     moved[:, corners[0], 0] -= 4.0
     moved[:, corners[1], 0] += 4.0
     a = lips.lip_features(points, fps=30.0)

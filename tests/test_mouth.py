@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from espace_live.face.mesh import SUBSET
+from espace_live.face.mesh import subset_positions
 from espace_live.learn import mouth
 from espace_live.model import load_model
 
-ROW = {i: int(np.flatnonzero(i == SUBSET)[0]) for i in (13, 14, 78, 308, 81, 178, 311, 402)}
+_IDS = (13, 14, 78, 308, 81, 178, 311, 402)
+ROW = dict(zip(_IDS, subset_positions(_IDS).tolist(), strict=True))
 
 
 def _mouth_points(base: np.ndarray, opening: float) -> np.ndarray:

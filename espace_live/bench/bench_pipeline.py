@@ -214,16 +214,10 @@ def _seconds(clip: Path) -> float:
 
 def same_face(clip: Path, *, frames: int) -> dict[str, dict[str, float]]:
     """The filter's ms per frame for the same face centred in 640×480 and 1920×1080 frames."""
+    from espace_live.bench.bench_person import _decode
     from espace_live.media.frames import Frame
-    from espace_live.media.source import open_source
 
-    images: list[np.ndarray] = []
-    with open_source(str(clip)) as src:
-        for item in src:
-            if isinstance(item, Frame):
-                images.append(item.image)
-                if len(images) == frames:
-                    break
+    images = _decode(clip, frames)
     out = {}
     for w, h in ((640, 480), (1920, 1080)):
         canvas = [_centred(img, (w, h)) for img in images]

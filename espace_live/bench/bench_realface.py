@@ -14,13 +14,12 @@ two strangers, 15 frames each.
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from espace_live.bench.bench_person import REALCLIPS
+from espace_live.bench.bench_person import REALCLIPS, _decode
 from espace_live.bench.registry import Budget, register
 from espace_live.bench.timing import scratch_dir
 
@@ -34,12 +33,6 @@ UNSEEN = {"quick": ("fear",), "full": ("contempt", "disgusted", "fear")}
 CHECK_FRAMES = {"quick": 15, "full": None}
 #: A contact sheet is built per run and handed to the report (PNG bytes by run id).
 _SHEETS: dict[str, bytes] = {}
-
-
-def _decode(path: Path, limit: int | None = None) -> list[np.ndarray]:
-    from espace_live.synth.measure import decode_frames
-
-    return list(itertools.islice(decode_frames(path), limit))
 
 
 def _restyle(model: Any, frames: list[np.ndarray], target: str) -> tuple[list[np.ndarray], int]:
@@ -145,13 +138,13 @@ def bench_realface(budget: Budget) -> dict[str, Any]:
         folder = Path(name) / "w009"
         result = train([Take(s, W009 / TAKES[s]) for s in styles], folder)
         model = load_model(folder)
-        source = _decode(W009 / TAKES["neutral"])
+        source = _decode(W009 / TAKES["neutral"], None)
         lm_in = detect_landmarks(iter(source))
         per_style: dict[str, Any] = {}
         rows = []
         for target in styles[1:]:
             out, restyled = _restyle(model, source, target)
-            real = _decode(W009 / TAKES[target])
+            real = _decode(W009 / TAKES[target], None)
             lm_out, lm_real = detect_landmarks(iter(out)), detect_landmarks(iter(real))
             f_in, f_out, f_real = (np.nanmean(quality.expression_features(x), axis=0)
                                    for x in (lm_in, lm_out, lm_real))

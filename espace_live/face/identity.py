@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from espace_live.errors import MissingDependencyError, ModelError
-from espace_live.face.mesh import REGIONS, SUBSET
+from espace_live.face.mesh import REGIONS, SUBSET, subset_positions
 from espace_live.resources import model_path
 
 CROP = 112
@@ -47,10 +47,9 @@ MOUTH_CORNERS = (61, 291)
 
 
 def _positions_in_subset() -> tuple[np.ndarray, np.ndarray, int, int, int]:
-    where = {int(v): i for i, v in enumerate(SUBSET)}
-    right = np.array([where[int(v)] for v in REGIONS["right_eye"]])
-    left = np.array([where[int(v)] for v in REGIONS["left_eye"]])
-    return right, left, where[NOSE_TIP], where[MOUTH_CORNERS[0]], where[MOUTH_CORNERS[1]]
+    nose, corner_a, corner_b = (int(v) for v in subset_positions((NOSE_TIP, *MOUTH_CORNERS)))
+    return (subset_positions(REGIONS["right_eye"]), subset_positions(REGIONS["left_eye"]),
+            nose, corner_a, corner_b)
 
 
 _SUBSET_POS = _positions_in_subset()

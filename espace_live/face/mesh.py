@@ -16,6 +16,7 @@ See ``docs/mesh.md`` for the index tables.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from functools import lru_cache
 from pathlib import Path
 
@@ -133,6 +134,20 @@ def mouth_opening(landmarks: np.ndarray) -> np.ndarray | float:
     pts = np.asarray(landmarks)
     d = np.linalg.norm(pts[..., UPPER_LIP_INNER, :] - pts[..., LOWER_LIP_INNER, :], axis=-1)
     return float(d) if d.ndim == 0 else d
+
+
+_SUBSET_ROW: dict[int, int] = {int(v): i for i, v in enumerate(SUBSET)}
+
+
+def subset_positions(indices: Iterable[int]) -> np.ndarray:
+    """(k,) int64 rows of a subset shape (:data:`SUBSET` order) that hold these 468 indices.
+
+    Raises
+    ------
+    KeyError
+        An index that is not one of the subset's points.
+    """
+    return np.array([_SUBSET_ROW[int(i)] for i in indices], np.int64)
 
 
 def subset(landmarks: np.ndarray) -> np.ndarray:

@@ -14,13 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from espace_live.errors import InputError
-from espace_live.face.mesh import SUBSET
+from espace_live.face.mesh import SUBSET, subset_positions
 from espace_live.learn.align import dtw
-
-
-def _position(index_468: int) -> int:
-    return int(np.flatnonzero(index_468 == SUBSET)[0])
-
 
 #: Pairs of points (indices into the 468) whose distance is an opening of the lips: the inner
 #: and the outer contour, each at its middle and a third of the way to either corner (the
@@ -65,8 +60,9 @@ def lip_features(points: np.ndarray, *, fps: float) -> np.ndarray:
         raise InputError("a take needs at least two frames to align by the lips")
 
     def dist(pairs: tuple[tuple[int, int], ...]) -> np.ndarray:
-        rows = [np.hypot(*(pts[:, _position(a)] - pts[:, _position(b)]).T) for a, b in pairs]
-        return np.stack(rows, axis=1)
+        a, b = subset_positions([a for a, _ in pairs]), subset_positions([b for _, b in pairs])
+        d = pts[:, a] - pts[:, b]
+        return np.asarray(np.hypot(d[..., 0], d[..., 1]))
 
     iod = dist((EYES_468,))
     measures = _fill_gaps(np.concatenate([dist(OPENINGS_468), dist(WIDTHS_468)], axis=1) / iod)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from espace_live.face.mesh import SUBSET
+from espace_live.face.mesh import subset_positions
 
 #: Patch size (w, h) in pixels, and the span it covers in units of the inner mouth width.
 PATCH_SIZE = (64, 48)
@@ -37,12 +37,8 @@ OPEN_MIN = 0.08
 SWITCH = 0.7
 
 
-def _rows(pairs: Iterable[int]) -> list[int]:
-    return [int(np.flatnonzero(i == SUBSET)[0]) for i in pairs]
-
-
-_CORNERS = _rows(CORNERS_468)
-_OPENINGS = [_rows(p) for p in OPENINGS_468]
+_CORNERS = subset_positions(CORNERS_468)
+_OPENINGS = [subset_positions(p) for p in OPENINGS_468]
 
 
 @dataclass(frozen=True)
