@@ -229,16 +229,12 @@ def audio_features(data: TakeData, track: AudioTrack | None = None) -> None:
     data.audio_offset = track.offset
 
 
-def aligned_columns(ref: TakeData, take: TakeData, *, band: float,
-                    by: str = "audio") -> tuple[np.ndarray, np.ndarray]:
-    """Map a take onto the reference's frames by its audio or, ``by="lips"``, by its lips
-    (:func:`~espace_live.learn.lips.align_by_lips`); returns (columns (C, K), frame pairs
-    (P, 2))."""
+def audio_pairs(ref: TakeData, take: TakeData, *, band: float) -> np.ndarray:
+    """(P, 2) frame pairs (reference, take) of a take mapped onto the reference by its audio.
+    Takes without sound go by :func:`~espace_live.learn.lips.align_takes_by_lips` (all takes at
+    once: its reliability test compares them)."""
     if take is ref:
         pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
-    elif by == "lips":
-        pairs = lips.align_by_lips(ref.points, take.points, fps_ref=ref.fps, fps_take=take.fps,
-                                   band=band)
     else:
         path, _ = align.align_takes(ref.features, take.features, band=band)
         pairs = align.frame_map(
@@ -246,7 +242,7 @@ def aligned_columns(ref: TakeData, take: TakeData, *, band: float,
             n_frames_ref=ref.n_frames, audio_offset_ref=ref.audio_offset,
             audio_offset_take=take.audio_offset,
         )
-    return align.columns_for_reference(pairs, take.codes, ref.n_frames), pairs
+    return pairs
 
 
 def bundles(columns: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -523,14 +519,30 @@ def train(
     ref = data[styles.index(ref_style)]
     cols = []
     paths = {}
+    aligned_how = {}
+    by_lips = (lips.align_takes_by_lips([d.points for d in data], [d.fps for d in data],
+                                        reference=styles.index(ref_style), band=opts.dtw_band)
+               if truth is None and alignment == "lips" else None)
     for k, d in enumerate(data):
-        if truth is None:
-            c, pairs = aligned_columns(ref, d, band=opts.dtw_band, by=alignment)
-        else:
+        if truth is not None:
             pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
                                            truth[k].content_time)
-            c = align.columns_for_reference(pairs, d.codes, ref.n_frames)
-        cols.append(c)
+        elif by_lips is not None:
+            got = by_lips[k]
+            pairs, aligned_how[d.take.style] = got.pairs, got.by
+            if got.by == "linear":
+                say(f"{d.take.path.name}: the lips show too little to align by (by way of "
+                    f"another take they land {got.disagreement:.1f} frames from where they "
+                    f"land directly, more than the {got.correction:.1f} they would move a "
+                    "linear stretch); it is stretched linearly onto the reference: record with "
+                    "sound for a better model")
+            elif got.by == "lips" and not np.isfinite(got.disagreement):
+                say(f"{d.take.path.name}: aligned by the lips untested (the test needs a third "
+                    "take to go by)")
+        else:
+            pairs = audio_pairs(ref, d, band=opts.dtw_band)
+            aligned_how[d.take.style] = "reference" if d is ref else "audio"
+        cols.append(align.columns_for_reference(pairs, d.codes, ref.n_frames))
         paths[d.take.style] = pairs
     columns = np.stack(cols)  # (S, C, K)
     timings["alignment_s"] = time.perf_counter() - t0
@@ -615,6 +627,7 @@ def train(
                                  "fps": round(d.fps, 3)} for d in data},
         "reference": ref_style,
         "alignment": aligned_by,
+        "alignment_per_take": aligned_how,
         "bundles": int(y3.shape[1]),
         "shape_variance_explained": round(float(app.shape_explained), 6),
         "texture_variance_explained": [round(float(v), 6) for v in app.texture_explained],
@@ -633,7 +646,7 @@ def train(
     html, assets = training_report(
         app=app, data=data, columns=columns, y3=y3, asymmetric=asym, paths=paths,
         ref=ref, residuals=own, threshold=threshold, styles=styles,
-        alignment=aligned_by,
+        alignment=aligned_by, aligned_how=aligned_how,
     )
     manifest = write_model_folder(
         out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,

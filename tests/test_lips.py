@@ -10,6 +10,7 @@ import pytest
 from espace_live.errors import InputError
 from espace_live.face.mesh import subset, subset_positions
 from espace_live.learn import lips
+from espace_live.learn.align import linear_stretch_map
 from espace_live.learn.report import alignment_error
 
 
@@ -67,3 +68,62 @@ def test_frames_without_a_face_are_filled_and_bad_input_refused(points: np.ndarr
         lips.lip_features(points[:, :10], fps=30.0)
     with pytest.raises(InputError):
         lips.lip_features(points[:1], fps=30.0)
+
+
+def _mouth_out_of_step(points: np.ndarray, k: int) -> np.ndarray:
+    """The take with its mouth's motion moved ``k`` thirds of the take along (around its end):
+    lips that move, as under a moustache, but not with what this take says."""
+    out = points.copy()
+    mouth = subset_positions(sorted({i for pair in (*lips.OPENINGS_468, *lips.WIDTHS_468)
+                                     for i in pair}))
+    order = np.roll(np.arange(len(points)), k * len(points) // 3)
+    centre = points[:, mouth].mean(axis=1, keepdims=True)
+    out[:, mouth] = centre + (points[order][:, mouth] - centre[order])
+    return out
+
+
+def _retimed(points: np.ndarray, rate: float, wobble: float) -> np.ndarray:
+    j = np.arange(int(len(points) * rate))
+    f = j / rate + wobble * np.sin(2 * np.pi * j / len(j))
+    return np.clip(np.round(f), 0, len(points) - 1).astype(int)
+
+
+@pytest.fixture(scope="module")
+def three_takes(synthetic_takes: list) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The three synthetic takes of one passage (their own tempos): ground-truth points in
+    subset order and content time."""
+    out = []
+    for t in synthetic_takes:
+        with np.load(t.path.with_suffix(".npz")) as z:
+            out.append((subset(z["landmarks"]).astype(np.float64), z["content_time"]))
+    return out
+
+
+def test_the_lips_are_trusted_where_the_takes_agree(three_takes: list) -> None:
+    got = lips.align_takes_by_lips([p for p, _ in three_takes], [30.0] * 3)
+    assert [g.by for g in got] == ["reference", "lips", "lips"]
+    n_ref = len(three_takes[0][0])
+    assert np.array_equal(got[0].pairs, np.stack([np.arange(n_ref)] * 2, axis=1))
+    ct_ref = three_takes[0][1]
+    for g, (pts, ct) in zip(got[1:], three_takes[1:], strict=True):
+        assert g.disagreement < max(g.correction, lips.AGREE_S * 30.0)
+        assert np.array_equal(g.pairs, lips.align_by_lips(three_takes[0][0], pts, fps_ref=30.0,
+                                                          fps_take=30.0))
+        assert alignment_error(g.pairs, ct_ref, ct, 30.0) <= 1.5
+
+
+def test_lips_out_of_step_with_the_takes_are_stretched_linearly(three_takes: list) -> None:
+    takes = [_mouth_out_of_step(p, k) for k, (p, _) in enumerate(three_takes)]
+    got = lips.align_takes_by_lips(takes, [30.0] * 3)
+    assert [g.by for g in got] == ["reference", "linear", "linear"]
+    for g, t in zip(got[1:], takes[1:], strict=True):
+        assert g.disagreement >= max(g.correction, lips.AGREE_S * 30.0)
+        assert np.array_equal(g.pairs, linear_stretch_map(len(t), len(takes[0])))
+
+
+def test_two_takes_are_aligned_by_the_lips_untested(points: np.ndarray) -> None:
+    f = _retimed(points, 1.15, 4.0)
+    got = lips.align_takes_by_lips([points[f], points], [30.0, 30.0], reference=1)
+    assert [g.by for g in got] == ["lips", "reference"] and np.isnan(got[0].disagreement)
+    with pytest.raises(InputError):
+        lips.align_takes_by_lips([points], [30.0, 25.0])

@@ -10,7 +10,7 @@ import pytest
 
 from espace_live.cli import main
 from espace_live.errors import InputError, UsageError
-from espace_live.face.mesh import LOWER_LIP_INNER, SUBSET, UPPER_LIP_INNER
+from espace_live.face.mesh import LOWER_LIP_INNER, SUBSET, UPPER_LIP_INNER, subset_positions
 from espace_live.learn.report import alignment_error
 from espace_live.model import load_model
 from espace_live.train import Take, TrainOptions, bundles, landmark_take, parse_takes, train
@@ -208,6 +208,8 @@ def test_silent_takes_train_aligned_by_the_lips(takes: list[Take], tmp_path: Pat
     notices = [m for m in said if "aligned by the lips" in m]
     assert len(notices) == 1 and "without usable sound" in notices[0]
     assert result["training"]["alignment"] == "lips"
+    assert result["training"]["alignment_per_take"] == {"neutral": "reference", "happy": "lips",
+                                                        "angry": "lips"}
     assert "by DTW of the lips" in (tmp_path / "m" / "report.html").read_text()
     ct_ref = np.load(takes[0].path.with_suffix(".npz"))["content_time"]
     for take in takes[1:]:
@@ -227,3 +229,35 @@ def test_lips_can_be_asked_for_when_the_takes_have_sound(takes: list[Take],
                  "-o", str(tmp_path / "m")])
     assert code == 0
     assert load_model(tmp_path / "m").manifest["training"]["alignment"] == "lips"
+
+
+def test_takes_whose_lips_do_not_agree_are_stretched_linearly_and_said(
+        takes: list[Take], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The landmarker's own points with each take's mouth moved along by a third of the take:
+    # lips that move, but not with what the take says (a moustache, a mouth the landmarker
+    # misreads).
+    import espace_live.train as train_module
+    from espace_live.learn.lips import OPENINGS_468, WIDTHS_468
+
+    mouth = subset_positions(sorted({i for pair in (*OPENINGS_468, *WIDTHS_468) for i in pair}))
+    real = train_module.landmark_take
+
+    def out_of_step(take: Take, **kw: object) -> object:
+        d = real(take, **kw)  # type: ignore[arg-type]
+        k = [t.style for t in takes].index(take.style)
+        order = np.roll(np.arange(d.n_frames), k * d.n_frames // 3)
+        centre = d.points[:, mouth].mean(axis=1, keepdims=True)
+        d.points[:, mouth] = centre + (d.points[order][:, mouth] - centre[order])
+        return d
+
+    monkeypatch.setattr(train_module, "landmark_take", out_of_step)
+    silent = [Take(t.style, _silent_copy(t.path, tmp_path / t.path.name)) for t in takes]
+    said: list[str] = []
+    result = train(silent, tmp_path / "m", progress=said.append,
+                   options=TrainOptions(content_dim=8, shape_modes=12, texture_modes=4))
+    stretched = [m for m in said if "stretched linearly" in m]
+    assert len(stretched) == 2 and all("record with sound" in m for m in stretched)
+    assert result["training"]["alignment_per_take"] == {"neutral": "reference",
+                                                        "happy": "linear", "angry": "linear"}
+    report = (tmp_path / "m" / "report.html").read_text()
+    assert report.count("<td>linear</td>") == 2

@@ -14,17 +14,12 @@ import numpy as np
 
 from espace_live.bench.registry import Budget, register
 from espace_live.bench.timing import trained_on
-from espace_live.learn.lips import align_by_lips
+from espace_live.learn.align import linear_stretch_map
+from espace_live.learn.lips import align_takes_by_lips
 from espace_live.learn.report import alignment_error
 from espace_live.train import TrainOptions
 
 STYLES = ("neutral", "happy", "angry")
-
-
-def _linear_pairs(n_take: int, n_ref: int) -> np.ndarray:
-    take = np.arange(n_take)
-    ref = np.round(take * (n_ref - 1) / max(n_take - 1, 1)).astype(int)
-    return np.stack([ref, take], axis=1)
 
 
 def _per_frame(pairs: np.ndarray, ct_ref: np.ndarray, ct: np.ndarray, fps: float) -> np.ndarray:
@@ -56,12 +51,50 @@ def _render(result: dict[str, Any]) -> str:
     if means:
         lines += ["", f"Lips alignment, mean over the takes: **{sum(means) / len(means):.2f} "
                   "frames** (target ≤ 1.5)."]
+    actors = result.get("lips_actors", {})
+    if actors:
+        lines += [
+            "", "Without sound, per synthetic actor (the trainer's own lips alignment with its "
+            "reliability test, `learn.lips.align_takes_by_lips`: where a take mapped onto the "
+            "reference by way of another take lands farther from its direct path than the lips "
+            "move it from a linear stretch, it is stretched linearly and the trainer says so; "
+            "frames):", "",
+            "| actor | take | aligned by | error | linear stretch | by way of another take, "
+            "off by | the lips correct a stretch by |",
+            "|---|---|---|---|---|---|---|"]
+        for actor, rows in actors.items():
+            for style, r in rows["takes"].items():
+                lines.append(f"| {actor} ({rows['role']}) | {style} | {r['by']} | "
+                             f"{r['error']:.2f} | {r['linear']:.2f} | {r['disagreement']:.1f} | "
+                             f"{r['correction']:.1f} |")
     return "\n".join(lines)
+
+
+def _lips_rows(trained: Any) -> dict[str, dict[str, Any]]:
+    """Per take after the reference: the trainer's lips alignment and its test, with errors."""
+    sides = {s: np.load(p.with_suffix(".npz")) for s, p in zip(STYLES, trained.takes, strict=True)}
+    points, take_fps = trained.result["take_points"], trained.result["take_fps"]
+    ct_ref = sides[STYLES[0]]["content_time"]
+    fps = float(sides[STYLES[0]]["fps"])
+    every = align_takes_by_lips([points[s] for s in STYLES], [take_fps[s] for s in STYLES],
+                                band=TrainOptions().dtw_band)
+    rows = {}
+    for style, got in zip(STYLES[1:], every[1:], strict=True):
+        ct = sides[style]["content_time"]
+        rows[style] = {
+            "by": got.by, "error": alignment_error(got.pairs, ct_ref, ct, fps),
+            "p95": float(np.percentile(_per_frame(got.pairs, ct_ref, ct, fps), 95)),
+            "linear": alignment_error(linear_stretch_map(len(ct), len(ct_ref)), ct_ref, ct, fps),
+            "disagreement": got.disagreement, "correction": got.correction,
+        }
+    return rows
 
 
 @register("train", summary="training time and alignment error on synthetic takes",
           render=_render)
 def bench_train(budget: Budget) -> dict[str, Any]:
+    from espace_live.synth.actors import ACTORS
+
     passage = "piper" if budget == "quick" else "alice"
     trained = trained_on(passage, STYLES)
     result, train_s = trained.result, trained.train_s
@@ -69,28 +102,32 @@ def bench_train(budget: Budget) -> dict[str, Any]:
     ct_ref = sides[STYLES[0]]["content_time"]
     fps = float(sides[STYLES[0]]["fps"])
     seconds = sum(len(s["content_time"]) / float(s["fps"]) for s in sides.values())
+    lips_rows = _lips_rows(trained)
     rows = {}
     for style in STYLES[1:]:
         ct = sides[style]["content_time"]
         pairs = result["frame_pairs"][style]
-        lin = _linear_pairs(len(ct), len(ct_ref))
-        points, take_fps = result["take_points"], result["take_fps"]
-        by_lips = align_by_lips(points[STYLES[0]], points[style], fps_ref=take_fps[STYLES[0]],
-                                fps_take=take_fps[style], band=TrainOptions().dtw_band)
         dtw_mean = alignment_error(pairs, ct_ref, ct, fps)
-        lin_mean = alignment_error(lin, ct_ref, ct, fps)
+        lin_mean = lips_rows[style]["linear"]
         rows[style] = {
             "dtw_mean": dtw_mean,
             "dtw_p95": float(np.percentile(_per_frame(pairs, ct_ref, ct, fps), 95)),
-            "lips_mean": alignment_error(by_lips, ct_ref, ct, fps),
-            "lips_p95": float(np.percentile(_per_frame(by_lips, ct_ref, ct, fps), 95)),
+            "lips_mean": lips_rows[style]["error"],
+            "lips_p95": lips_rows[style]["p95"],
+            "lips_by": lips_rows[style]["by"],
             "linear_mean": lin_mean,
             "ratio": dtw_mean / lin_mean if lin_mean > 0 else float("nan"),
         }
+    # Full runs: every actor's takes (the restyle benchmark trains the same ones: one training).
+    lips_actors = {} if budget == "quick" else {
+        name: {"role": actor.role,
+               "takes": _lips_rows(trained_on(passage, STYLES, actor=name))}
+        for name, actor in ACTORS.items()}
     return {
         "passage": passage,
         "seconds_of_video": seconds,
         "train_s": train_s,
         "stages": {k: round(v, 2) for k, v in result["timings"].items()},
         "alignment": rows,
+        "lips_actors": lips_actors,
     }

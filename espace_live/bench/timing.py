@@ -101,7 +101,6 @@ class TrainedTakes:
 _KEEP: list[tempfile.TemporaryDirectory[str]] = []
 
 
-@functools.lru_cache(maxsize=16)
 def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100,
                actor: str | None = None, oracle: bool = False) -> TrainedTakes:
     """Render one take of ``passage`` per style (seeds ``seed + i``) and train a model on them.
@@ -111,6 +110,14 @@ def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100,
     ``actor`` picks the synthetic actor; ``oracle`` trains the same takes on their ground truth
     (points and alignment: DESIGN §3.5's oracle), reusing the product model's renders.
     """
+    from espace_live.synth.actors import DEFAULT_ACTOR
+
+    return _trained_on(passage, styles, seed, actor or DEFAULT_ACTOR, oracle)
+
+
+@functools.lru_cache(maxsize=16)
+def _trained_on(passage: str, styles: tuple[str, ...], seed: int, actor: str,
+                oracle: bool) -> TrainedTakes:
     from espace_live.synth.clip import render_clip
     from espace_live.train import Take, TakeTruth, train
 

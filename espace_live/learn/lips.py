@@ -7,15 +7,24 @@ what is said, whatever the mood; the mood adds an offset (a smile widens the mou
 and a gain (an angry mouth opens less), which a per-take robust standardisation takes out. DTW
 of these features onto the reference take's gives the frame pairs the audio path gives when
 there is sound.
+
+Whether the lips can be trusted is tested across the takes (:func:`align_takes_by_lips`): a
+take mapped onto the reference directly and by way of another take must land on the same
+frames. When the two ways disagree by more than the lips' path moves away from a linear
+stretch, the lips' evidence is weaker than the correction it would make (a moustache hides the
+lips, a mouth barely moves), and the take is stretched linearly instead.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from espace_live.errors import InputError
 from espace_live.face.mesh import SUBSET, subset_positions
-from espace_live.learn.align import dtw
+from espace_live.learn.align import dtw, linear_stretch_map
 
 #: Pairs of points (indices into the 468) whose distance is an opening of the lips: the inner
 #: and the outer contour, each at its middle and a third of the way to either corner (the
@@ -33,6 +42,35 @@ WEIGHTS = {"openings": 1.0, "widths": 1.0, "velocities": 1.0}
 #: each take frame maps to): a tempo changes over words, not frames, and a still mouth leaves
 #: the raw path free to wander between frames that look alike.
 PATH_SMOOTH_S = 0.5
+#: Ways onto the reference that agree within this long (seconds) agree as well as two paths
+#: each smoothed over :data:`PATH_SMOOTH_S` can be told apart on a short take; the
+#: reliability test only rejects a take whose ways disagree by more.
+AGREE_S = 0.1
+
+
+@dataclass(frozen=True)
+class LipsAlignment:
+    """How one take was matched onto the reference by :func:`align_takes_by_lips`.
+
+    Attributes
+    ----------
+    pairs : (P, 2) int64 ndarray
+        Unique (reference frame, take frame) pairs.
+    by : str
+        ``"reference"`` (the reference take itself), ``"lips"``, or ``"linear"`` where the lips
+        were not reliable enough.
+    disagreement : float
+        Mean distance, in reference frames, between the take's path onto the reference and its
+        path by way of another take (the least over the other takes); NaN with no other take to
+        go by (two takes: the lips are then used untested).
+    correction : float
+        Mean distance, in reference frames, between the lips' path and a linear stretch.
+    """
+
+    pairs: np.ndarray
+    by: str
+    disagreement: float
+    correction: float
 
 
 def lip_features(points: np.ndarray, *, fps: float) -> np.ndarray:
@@ -100,14 +138,86 @@ def align_by_lips(ref_points: np.ndarray, take_points: np.ndarray, *, fps_ref: f
         reference frame its smoothed path reaches, and each reference frame no take frame
         reached with the take frame nearest to it.
     """
-    n_ref, n_take = len(ref_points), len(take_points)
+    where = _lips_path(ref_points, take_points, fps_ref=fps_ref, fps_take=fps_take, band=band)
+    return _pairs(where, len(ref_points))
+
+
+def align_takes_by_lips(points: Sequence[np.ndarray], fps: Sequence[float], *,
+                        reference: int = 0, band: float | None = 0.15) -> list[LipsAlignment]:
+    """Every take mapped onto the reference by its lips, with the lips' reliability tested.
+
+    Each take's path onto the reference is compared with its path by way of every other take
+    (onto that take, then along that take's own path). Where even the closest of these
+    disagrees with the direct path by at least as much as the direct path departs from a linear
+    stretch (and by more than :data:`AGREE_S`), the take is matched by the linear stretch
+    (:func:`~espace_live.learn.align.linear_stretch_map`) instead.
+
+    Parameters
+    ----------
+    points : sequence of (T_k, n, 2) ndarray
+        Every take's landmarks (SUBSET order, x, y pixels).
+    fps : sequence of float
+        Every take's frame rate.
+    reference : int
+        The index of the reference take.
+    band : float or None
+        The DTW band (:func:`~espace_live.learn.align.dtw`).
+
+    Returns
+    -------
+    list of LipsAlignment
+        One per take, in the takes' order.
+    """
+    if len(points) != len(fps) or not 0 <= reference < len(points):
+        raise InputError("align_takes_by_lips needs one fps per take and a reference among them")
+    ref = points[reference]
+    n_ref = len(ref)
+    others = [k for k in range(len(points)) if k != reference]
+    direct = {k: _lips_path(ref, points[k], fps_ref=fps[reference], fps_take=fps[k], band=band)
+              for k in others}
+    out = []
+    for k in range(len(points)):
+        if k == reference:
+            out.append(LipsAlignment(np.stack([np.arange(n_ref)] * 2, axis=1), "reference",
+                                     0.0, 0.0))
+            continue
+        n_take = len(points[k])
+        linear = np.arange(n_take) * (n_ref - 1) / max(n_take - 1, 1)
+        correction = float(np.mean(np.abs(direct[k] - linear)))
+        ways = []
+        for u in others:
+            if u != k:
+                onto_u = _lips_path(points[u], points[k], fps_ref=fps[u], fps_take=fps[k],
+                                    band=band)
+                via = np.interp(onto_u, np.arange(len(points[u])), direct[u])
+                ways.append(float(np.mean(np.abs(via - direct[k]))))
+        disagreement = min(ways) if ways else float("nan")
+        if ways and disagreement >= max(correction, AGREE_S * fps[reference]):
+            out.append(LipsAlignment(linear_stretch_map(n_take, n_ref), "linear", disagreement,
+                                     correction))
+        else:
+            out.append(LipsAlignment(_pairs(direct[k], n_ref), "lips", disagreement, correction))
+    return out
+
+
+def _lips_path(ref_points: np.ndarray, take_points: np.ndarray, *, fps_ref: float,
+               fps_take: float, band: float | None) -> np.ndarray:
+    """(T_take,) float: the reference frame each take frame maps to, the DTW path smoothed
+    over :data:`PATH_SMOOTH_S`."""
+    n_take = len(take_points)
     path, _ = dtw(lip_features(ref_points, fps=fps_ref), lip_features(take_points, fps=fps_take),
                   band=band)
     sums = np.bincount(path[:, 1], weights=path[:, 0], minlength=n_take)
     where = sums / np.bincount(path[:, 1], minlength=n_take)
     win = max(1, round(PATH_SMOOTH_S * fps_take) | 1)
     padded = np.pad(where, win // 2, mode="edge")
-    where = np.convolve(padded, np.ones(win) / win, mode="valid")
+    return np.asarray(np.convolve(padded, np.ones(win) / win, mode="valid"))
+
+
+def _pairs(where: np.ndarray, n_ref: int) -> np.ndarray:
+    """(P, 2) unique (reference, take) pairs of a map take frame → reference frame, with every
+    reference frame no take frame reaches paired with the take frame nearest to it."""
+    n_take = len(where)
     ref = np.clip(np.floor(where + 0.5).astype(np.int64), 0, n_ref - 1)
     pairs = [np.stack([ref, np.arange(n_take)], axis=1)]
     unreached = np.setdiff1d(np.arange(n_ref), ref)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.learn import plots
+from espace_live.learn.align import linear_stretch_map
 from espace_live.learn.appearance import AppearanceModel
 from espace_live.learn.bilinear import AsymmetricModel
 
@@ -53,7 +54,8 @@ def alignment_error(pairs: np.ndarray, ct_ref: np.ndarray, ct_take: np.ndarray,
 
 _ALIGNED_BY = {
     "audio": "DTW of their audio (RASTA-PLP)",
-    "lips": "DTW of the lips' openings and width (the takes have no usable sound)",
+    "lips": "DTW of the lips' openings and width (the takes have no usable sound); a take "
+            "whose lips were not reliable enough was stretched linearly (the table says which)",
     "ground truth": "their ground-truth content time (the oracle)",
 }
 
@@ -71,8 +73,10 @@ def training_report(
     threshold: float,
     styles: list[str],
     alignment: str = "audio",
+    aligned_how: dict[str, str] | None = None,
 ) -> tuple[str, dict[str, bytes]]:
-    """Build the report HTML and its PNG files (name → bytes)."""
+    """Build the report HTML and its PNG files (name → bytes); ``aligned_how`` names, per
+    style, how its take was matched (``"audio"``, ``"lips"``, ``"linear"``)."""
     assets: dict[str, bytes] = {}
     ks = np.arange(1, len(app.shape_var) + 1)
     series = [("shape", ks, app.shape_var / app.shape_var.sum())]
@@ -95,10 +99,8 @@ def training_report(
             gt = ground_truth_pairs(ct_ref, ct)
             path_series.append((f"{d.take.style} (truth)", gt[:, 1], gt[:, 0]))
             err = alignment_error(pairs, ct_ref, ct, d.fps)
-            lin = np.stack([np.round(np.arange(d.n_frames) * (ref.n_frames - 1) /
-                                     max(d.n_frames - 1, 1)).astype(int),
-                            np.arange(d.n_frames)], axis=1)
-            err_lin = alignment_error(lin, ct_ref, ct, d.fps)
+            err_lin = alignment_error(linear_stretch_map(d.n_frames, ref.n_frames), ct_ref, ct,
+                                      d.fps)
             err_text = f"{err:.2f} frames (linear stretch {err_lin:.2f})"
         block = y3[i]
         w = asymmetric.W[i]
@@ -108,7 +110,8 @@ def training_report(
             float(np.sqrt(np.mean(np.sum(block**2, axis=1)))), 1e-12
         )
         recon_series.append((d.take.style, np.arange(len(per_bundle)), per_bundle))
-        rows.append((d.take.style, d.n_frames, d.missing, err_text, f"{rel:.4f}"))
+        how = "reference" if d is ref else (aligned_how or {}).get(d.take.style, alignment)
+        rows.append((d.take.style, d.n_frames, d.missing, how, err_text, f"{rel:.4f}"))
     assets["reconstruction.png"] = plots.plot(
         recon_series, title="bilinear reconstruction error per bundle (relative to RMS bundle)",
         xlabel="bundle (reference frame)", ylabel="relative error",
@@ -136,8 +139,8 @@ K = {app.K}, J = {asymmetric.B.shape[0]}.</p>
 <p>Shape modes explain {100 * app.shape_explained:.1f} % of the shape variance; texture modes
 explain {", ".join(f"{100 * v:.1f} %" for v in app.texture_explained)} (R, G, B).</p>
 <h2>Takes</h2>
-<table><tr><th>style</th><th>frames</th><th>without a face</th><th>alignment error (vs sidecar
-truth, when present)</th><th>bilinear relative error</th></tr>
+<table><tr><th>style</th><th>frames</th><th>without a face</th><th>aligned by</th>
+<th>alignment error (vs sidecar truth, when present)</th><th>bilinear relative error</th></tr>
 {table}</table>
 <p>The person check: the tracker's residual on the training frames has median
 {float(np.median(residuals)):.2f}; a face fitting worse than {threshold:.2f} is
