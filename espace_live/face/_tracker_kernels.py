@@ -7,12 +7,12 @@ checks. Points are x, y; reference pixels are addressed by (col, row) = (x, y).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from espace_live.face._warp_kernels import triangle_affines as _warp_triangle_affines
+from espace_live.kernels import kernel
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def triangle_affines(pts, tris, tri_inv, aff, aff32):
     """Per triangle the affine map reference pixel → image: ``aff[t]`` (2, 3) float64
     (:func:`~espace_live.face._warp_kernels.triangle_affines`), and ``aff32[t]`` (6,) its
@@ -24,7 +24,7 @@ def triangle_affines(pts, tris, tri_inv, aff, aff32):
                 aff32[t, 3 * j + c] = aff[t, j, c]
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@kernel(fastmath=True)
 def grey_error(grey, x0, y0, x1, y1, ox, oy, sc, aff, tri_idx, cols, rows, a0, err):
     """Sample the grey image at the warped reference pixels: ``err = grey(W(x)) − a0``.
 
@@ -64,7 +64,7 @@ def grey_error(grey, x0, y0, x1, y1, ox, oy, sc, aff, tri_idx, cols, rows, a0, e
     return sse
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@kernel(fastmath=True)
 def matvec(mt, x, nrows, out):
     """``out[:nrows] = mt[:nrows] @ x`` with rows of ``mt`` contiguous (vectorised dots)."""
     n = x.shape[0]
@@ -76,7 +76,7 @@ def matvec(mt, x, nrows, out):
         out[k] = acc
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def iterate(
     grey,
     box,
@@ -115,7 +115,7 @@ def iterate(
     return sse
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _fit_model(pts, x0, ps, lim, bs, out):
     """Project image points onto the model ``N(x0 + Ps·bs)``: estimate the similarity N,
     clamp the shape parameters, and map the model shape back. Writes ``bs`` and ``out``
@@ -182,13 +182,13 @@ def _fit_model(pts, x0, ps, lim, bs, out):
     return move
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def fit_model(pts, x0, ps, lim, bs, out):
     """Plain entry to :func:`_fit_model` (``out`` may be ``pts``)."""
     return _fit_model(pts, x0, ps, lim, bs, out)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs, tmp):
     """Inverse-compositional update by vertex composition (Matthews & Baker 2004, §4.1.2).
 
@@ -222,7 +222,7 @@ def update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs
     return _fit_model(tmp, x0, ps, lim, bs, pts)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def grey_stats(tex, a0, wr, wg, wb, app_t, err, proj):
     """Projected-out residual of an RGB texture: grey error, its appearance coefficients.
 
@@ -237,7 +237,7 @@ def grey_stats(tex, a0, wr, wg, wb, app_t, err, proj):
     return sse
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@kernel(fastmath=True)
 def texture_params(tex, g0, pg_t, diff, bg):
     """Per-channel texture parameters ``bg[c] = Pg[c]ᵀ (tex[:, c] − g0[:, c])``.
 

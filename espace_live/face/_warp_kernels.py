@@ -6,7 +6,8 @@ Kept apart so the public module reads as its API; nothing outside ``warp.py`` ca
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from espace_live.kernels import kernel
 
 # --------------------------------------------------------------------------------------------
 # Kernels
@@ -19,7 +20,7 @@ _ONE = 1 << _FRAC_BITS
 _HALF = 1 << (2 * _FRAC_BITS - 1)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _edge(ax, ay, bx, by, orient):
     """Edge function ``(A, B, C, own)`` of the directed edge a → b, ≥ 0 on its inner side.
 
@@ -39,7 +40,7 @@ def _edge(ax, ay, bx, by, orient):
     return a, b, (dy * ax - dx * ay) * s, (a > 0.0) or (a == 0.0 and b > 0.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _setup_triangle(pts, i0, i1, i2):
     """Edge functions of a triangle: ``(inv, (A, B, C, own) × 3)``, edge k opposite vertex k.
 
@@ -61,7 +62,7 @@ def _setup_triangle(pts, i0, i1, i2):
     return inv, e0, e1, e2
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _triangle_box(pts, i0, i1, i2, bx0, by0, bx1, by1):
     """Integer pixel range (half-open) of the centres the triangle can contain, within a box."""
     xmin = min(pts[i0, 0], pts[i1, 0], pts[i2, 0])
@@ -76,12 +77,12 @@ def _triangle_box(pts, i0, i1, i2, bx0, by0, bx1, by1):
     return max(xa, bx0), max(ya, by0), min(xb, bx1), min(yb, by1)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _passes(e, own):
     return e > 0.0 or (e == 0.0 and own)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _row_span(e0, e1, e2, fy, xa, xb):
     """The exact run ``[xl, xr)`` of pixel centres of row ``fy`` inside the triangle.
 
@@ -126,7 +127,7 @@ def _row_span(e0, e1, e2, fy, xa, xb):
     return xl, xr
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _affine_from(inv, e0, e1, e2, pts, i0, i1, i2, j):
     """Coordinate ``j`` of the affine map taking the triangle onto ``pts[i0, i1, i2]``.
 
@@ -143,7 +144,7 @@ def _affine_from(inv, e0, e1, e2, pts, i0, i1, i2, j):
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _fixed_weights(sx, sy, u0, v0):
     """The four integer bilinear weights (summing to ``_ONE²``) of ``(sx, sy)`` in the texel
     square whose top-left is ``(u0, v0)``."""
@@ -152,7 +153,7 @@ def _fixed_weights(sx, sy, u0, v0):
     return (_ONE - iax) * (_ONE - iay), iax * (_ONE - iay), (_ONE - iax) * iay, iax * iay
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _fixed_sum(src, u0, v0, u1, v1, ch, wts):
     """Channel ``ch`` of a uint8 image, bilinear with :func:`_fixed_weights`, times ``_ONE²``."""
     w00, w01, w10, w11 = wts
@@ -164,7 +165,7 @@ def _fixed_sum(src, u0, v0, u1, v1, ch, wts):
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _px_fixed(src, out, y, x, u0, v0, sx, sy, nch):
     """One uint8 → uint8 bilinear pixel with integer weights (``nch`` a literal where it can be,
     so that the channel loop unrolls)."""
@@ -174,7 +175,7 @@ def _px_fixed(src, out, y, x, u0, v0, sx, sy, nch):
         out[y, x, ch] = (acc + _HALF) >> (2 * _FRAC_BITS)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _px_float(src, out, y, x, u0, v0, sx, sy, nch, add, to_u8):
     """One bilinear pixel in float32, optionally added to ``out``, optionally rounded to uint8."""
     ax = np.float32(sx - u0)
@@ -192,7 +193,7 @@ def _px_float(src, out, y, x, u0, v0, sx, sy, nch, add, to_u8):
         out[y, x, ch] = v
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _px_sample(src, out, p, u0, v0, sx, sy, nch):
     """One bilinear sample in float32 into row ``p`` of a texture."""
     ax = np.float32(sx - u0)
@@ -205,7 +206,7 @@ def _px_sample(src, out, p, u0, v0, sx, sy, nch):
         out[p, ch] = top + ay * (bot - top)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _sample_at(x, dx, dy, cx, cy, w, h, clamp):
     """Source position ``(dx·x + cx, dy·x + cy)`` of destination column ``x`` and its top-left
     texel; ``clamp`` keeps both inside the image."""
@@ -219,7 +220,7 @@ def _sample_at(x, dx, dy, cx, cy, w, h, clamp):
     return sx, sy, int(sx), int(sy)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _row_fixed(src, out, y, xl, xr, dx, dy, cx, cy, nch, clamp):
     """Pixels ``xl..xr-1`` of row ``y`` from ``src`` at ``(dx·x + cx, dy·x + cy)``, uint8.
 
@@ -232,7 +233,7 @@ def _row_fixed(src, out, y, xl, xr, dx, dy, cx, cy, nch, clamp):
         _px_fixed(src, out, y, x, u0, v0, sx, sy, nch)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _row_float(src, out, y, xl, xr, dx, dy, cx, cy, nch, add, to_u8, clamp):
     """As :func:`_row_fixed` with float32 weights, optional add and uint8 rounding."""
     h = src.shape[0]
@@ -242,7 +243,7 @@ def _row_float(src, out, y, xl, xr, dx, dy, cx, cy, nch, add, to_u8, clamp):
         _px_float(src, out, y, x, u0, v0, sx, sy, nch, add, to_u8)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _inside_source(pts, i0, i1, i2, w, h):
     """Whether a triangle's samples all fall in ``[0, w-1) × [0, h-1)`` (no clamping needed).
 
@@ -255,7 +256,7 @@ def _inside_source(pts, i0, i1, i2, w, h):
     return lo_x >= 0.01 and lo_y >= 0.01 and hi_x <= w - 1.01 and hi_y <= h - 1.01
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _warp_kernel(
     src, src_pts, dst_pts, tris, out, alpha, write_alpha, bx0, by0, bx1, by1, fixed, to_u8, add
 ):
@@ -296,7 +297,7 @@ def _warp_kernel(
                 alpha[y, xl:xr] = 1.0
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _densify(tex, fill, dense):
     """Lay the texture out in the reference frame, each outside pixel copying its nearest texel."""
     for r in range(fill.shape[0]):
@@ -306,7 +307,7 @@ def _densify(tex, fill, dense):
                 dense[r, c, ch] = tex[k, ch]
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def triangle_affines(pts, tris, ref_tri_inv, aff):
     """Per triangle, the affine map reference pixel → image: ``aff[t] = (2, 3)``.
 
@@ -326,7 +327,7 @@ def triangle_affines(pts, tris, ref_tri_inv, aff):
                 )
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _sample_kernel(image, pts, tris, tri_inv, tri_index, rows, cols, out):
     aff = np.empty((tris.shape[0], 2, 3))
     triangle_affines(pts, tris, tri_inv, aff)
@@ -358,7 +359,7 @@ def _sample_kernel(image, pts, tris, tri_inv, tri_index, rows, cols, out):
             _px_sample(image, out, p, u0, v0, sx, sy, nch)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _raster_reference(pts, tris, tri_map, bary_map, tri_inv):
     """Label each reference pixel with its triangle and barycentrics; keep each triangle's
     edge functions scaled by 1/area2 (barycentric weights as affine functions of x, y)."""
@@ -385,7 +386,7 @@ def _raster_reference(pts, tris, tri_map, bary_map, tri_inv):
                     )
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _composite_kernel(dst, src, alpha, x0, y0, x1, y1, clip_src):
     if dst.shape[2] == 3:
         _composite_rows(dst, src, alpha, x0, y0, x1, y1, clip_src, 3)
@@ -393,7 +394,7 @@ def _composite_kernel(dst, src, alpha, x0, y0, x1, y1, clip_src):
         _composite_rows(dst, src, alpha, x0, y0, x1, y1, clip_src, dst.shape[2])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _composite_rows(dst, src, alpha, x0, y0, x1, y1, clip_src, nch):
     for y in range(y0, y1):
         for x in range(x0, x1):
@@ -411,7 +412,7 @@ def _composite_rows(dst, src, alpha, x0, y0, x1, y1, clip_src, nch):
                 dst[y, x, ch] = min(max(v, np.float32(0.0)), np.float32(255.0))
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _convex_spans(poly, y0, spans):
     """Per row ``y0 + i``, the run ``[lo, hi)`` of pixel centres inside a convex polygon.
 
@@ -449,7 +450,7 @@ def _convex_spans(poly, y0, spans):
 _SAFE_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 
-@njit(cache=True, nogil=True, fastmath=_SAFE_FASTMATH)
+@kernel(fastmath=_SAFE_FASTMATH)
 def _warp_blend_kernel(
     image, src_pts, dst_pts, ref_pts, tris, ref_tex, out, spans, bx0, by0, bx1, by1,
     opacity, cavity, cavity_k, cavity_rgb, cavity_image, use_image,
@@ -533,7 +534,7 @@ def _warp_blend_kernel(
                     out[y, x, ch] = np.uint8(d + a * (s - d) + np.float32(0.5))
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _scatter_texture(tex, index, dense, nch):
     """``dense[r, c, :nch] = tex[index[r, c]]``, or 0 where ``index`` is −1."""
     for r in range(index.shape[0]):

@@ -34,9 +34,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from numba import njit
 
 from espace_live.errors import InputError, MissingDependencyError, ModelError
+from espace_live.kernels import kernel
 from espace_live.resources import model_path
 
 DETECTOR_SIZE = 128
@@ -336,7 +336,7 @@ def project_landmarks(points: np.ndarray, roi: Roi, *, size: int = LANDMARK_SIZE
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _fixed_point_map(inv: np.ndarray, xy: np.ndarray, alpha: np.ndarray) -> None:
     """OpenCV's classic warpPerspective maps: integer source pixel and 1/32-pixel phase."""
     h, w = alpha.shape

@@ -15,10 +15,10 @@ from __future__ import annotations
 from math import gcd
 
 import numpy as np
-from numba import njit
 from scipy.signal import resample_poly
 
 from espace_live.errors import UsageError
+from espace_live.kernels import kernel
 
 #: Every feature is computed at this rate, so features of takes recorded at different rates compare.
 FEATURE_SAMPLE_RATE = 16000
@@ -146,7 +146,7 @@ def rasta_filter(log_spectrum: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _pole_filter(x: np.ndarray, pole: float, out: np.ndarray) -> None:
     # y[t] = x[t] + pole * y[t-1], y[-1] = 0; a loop over frames, vectorised over bands.
     acc = np.zeros(x.shape[1])
@@ -369,7 +369,7 @@ def band_limits(n: int, m: int, band: float | None) -> tuple[np.ndarray, np.ndar
     return lo, hi
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _dtw_kernel(
     a: np.ndarray, bt: np.ndarray, lo: np.ndarray, hi: np.ndarray
 ) -> tuple[np.ndarray, float]:

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numba import njit
 
 from espace_live.face import mesh
 from espace_live.face.warp import warp_piecewise_affine
+from espace_live.kernels import kernel
 
 from .actors import get_actor
 from .rig import CONTROLS, JAW_DROP, Rig, deform, photo, pose_head
@@ -166,7 +166,7 @@ def texture_layers(rig: Rig, box: tuple[int, int, int, int]) -> np.ndarray:
     return out.astype(np.float32)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _apply_texture(base, layers, weights, out):  # pragma: no cover - numba
     nl, h, w, _ = layers.shape
     for y in range(h):
@@ -183,7 +183,7 @@ def _apply_texture(base, layers, weights, out):  # pragma: no cover - numba
                 out[y, x, c] = np.uint8(v + 0.5)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _gain_noise(img, gain_q8, noise, oy, ox):  # pragma: no cover - numba
     # Fixed point: gain in 1/256, noise in 1/256 grey levels; rows are contiguous runs.
     h, w, _ = img.shape
