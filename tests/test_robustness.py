@@ -97,13 +97,30 @@ def test_a_full_disk_is_a_clear_error(media: Path, cli_env: dict[str, str]) -> N
     _one_line_error(out, "No space left on device")
 
 
-@pytest.mark.parametrize("sig", [
-    pytest.param(signal.SIGINT, marks=pytest.mark.xfail(
-        strict=False, reason="known bug (2026-12-17): a SIGINT while the stdin source is still "
-        "being opened waits in FFmpeg's read on the main thread until more input comes; "
-        "opening the source in the reader thread is the fix")),
-    signal.SIGTERM,
-])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_before_any_input_ends_the_wait(tmp_path: Path, cli_env: dict[str, str],
+                                                 sig: signal.Signals) -> None:
+    # Opening stdin waits for its first bytes inside FFmpeg, where Python cannot run a signal
+    # handler: the open runs beside the main thread, which stays free to be interrupted.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "espace_live", "--passthrough", "-", "-o",
+         str(tmp_path / "out.mkv")],
+        stdin=subprocess.PIPE, stderr=subprocess.PIPE, env=cli_env,
+    )
+    assert proc.stdin is not None and proc.stderr is not None
+    try:
+        time.sleep(2.0)  # started, and waiting for input that does not come
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 130
+    finally:
+        proc.kill()
+        proc.stdin.close()
+    err = proc.stderr.read().decode()
+    assert err.strip() == "espace-live: interrupted", err
+    assert not (tmp_path / "out.mkv").exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_finalises_the_output_with_every_frame_received(
     tmp_path: Path, cli_env: dict[str, str], sig: signal.Signals
 ) -> None:

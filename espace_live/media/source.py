@@ -12,6 +12,7 @@ else a file.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -154,8 +155,10 @@ class AvSource(Source):
         opts.update(options or {})
         try:
             # Tags are free text: a file's broken UTF-8 must not stop its video from playing.
-            self._container = av.open(url, "r", format=format, options=opts, timeout=10.0,
-                                      metadata_errors="replace")
+            self._container = _open_interruptibly(
+                lambda: av.open(url, "r", format=format, options=opts, timeout=10.0,
+                                metadata_errors="replace"),
+                waits=kind in ("pipe", "network"))
         except av.ProtocolNotFoundError as exc:
             scheme = url.split("://")[0] if "://" in url else url
             raise InputError(
@@ -272,6 +275,34 @@ def _pts_step(info: VideoInfo) -> int:
 def _reason(exc: BaseException) -> str:
     text = getattr(exc, "strerror", None) or str(exc)
     return str(text).split(":")[-1].strip() or type(exc).__name__
+
+
+def _open_interruptibly(opener: Any, *, waits: bool) -> Any:
+    """``opener()``, run beside the main thread where it may wait for input (a pipe before its
+    first bytes, a network stream before its first packet).
+
+    FFmpeg's read does not return to Python on a signal, so a Ctrl-C on the main thread
+    blocked in it would wait for input that may never come. The main thread waits here
+    instead, where Python runs its signal handlers; on an interrupt the opening thread is left
+    to the process's exit.
+    """
+    if not waits or threading.current_thread() is not threading.main_thread():
+        return opener()
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["value"] = opener()
+        except BaseException as exc:  # handed to the waiting thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=target, name="espace-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.05)
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
 
 
 def open_source(
