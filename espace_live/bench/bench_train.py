@@ -93,7 +93,7 @@ def _lips_rows(trained: Any) -> dict[str, dict[str, Any]]:
 @register("train", summary="training time and alignment error on synthetic takes",
           render=_render)
 def bench_train(budget: Budget) -> dict[str, Any]:
-    from espace_live.synth.actors import ACTORS
+    from espace_live.synth.actors import ACTORS, DEFAULT_ACTOR
 
     passage = "piper" if budget == "quick" else "alice"
     trained = trained_on(passage, STYLES)
@@ -102,7 +102,13 @@ def bench_train(budget: Budget) -> dict[str, Any]:
     ct_ref = sides[STYLES[0]]["content_time"]
     fps = float(sides[STYLES[0]]["fps"])
     seconds = sum(len(s["content_time"]) / float(s["fps"]) for s in sides.values())
-    lips_rows = _lips_rows(trained)
+    # Full runs: every actor's takes (the restyle benchmark trains the same ones: one training).
+    lips_actors: dict[str, dict[str, Any]] = {} if budget == "quick" else {
+        name: {"role": actor.role,
+               "takes": _lips_rows(trained_on(passage, STYLES, actor=name))}
+        for name, actor in ACTORS.items()}
+    lips_rows = (lips_actors[DEFAULT_ACTOR]["takes"] if DEFAULT_ACTOR in lips_actors
+                 else _lips_rows(trained))
     rows = {}
     for style in STYLES[1:]:
         ct = sides[style]["content_time"]
@@ -118,11 +124,6 @@ def bench_train(budget: Budget) -> dict[str, Any]:
             "linear_mean": lin_mean,
             "ratio": dtw_mean / lin_mean if lin_mean > 0 else float("nan"),
         }
-    # Full runs: every actor's takes (the restyle benchmark trains the same ones: one training).
-    lips_actors = {} if budget == "quick" else {
-        name: {"role": actor.role,
-               "takes": _lips_rows(trained_on(passage, STYLES, actor=name))}
-        for name, actor in ACTORS.items()}
     return {
         "passage": passage,
         "seconds_of_video": seconds,

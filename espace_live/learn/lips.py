@@ -138,7 +138,8 @@ def align_by_lips(ref_points: np.ndarray, take_points: np.ndarray, *, fps_ref: f
         reference frame its smoothed path reaches, and each reference frame no take frame
         reached with the take frame nearest to it.
     """
-    where = _lips_path(ref_points, take_points, fps_ref=fps_ref, fps_take=fps_take, band=band)
+    where = _lips_path(lip_features(ref_points, fps=fps_ref),
+                       lip_features(take_points, fps=fps_take), fps_take=fps_take, band=band)
     return _pairs(where, len(ref_points))
 
 
@@ -170,10 +171,10 @@ def align_takes_by_lips(points: Sequence[np.ndarray], fps: Sequence[float], *,
     """
     if len(points) != len(fps) or not 0 <= reference < len(points):
         raise InputError("align_takes_by_lips needs one fps per take and a reference among them")
-    ref = points[reference]
-    n_ref = len(ref)
+    feats = [lip_features(p, fps=f) for p, f in zip(points, fps, strict=True)]
+    n_ref = len(points[reference])
     others = [k for k in range(len(points)) if k != reference]
-    direct = {k: _lips_path(ref, points[k], fps_ref=fps[reference], fps_take=fps[k], band=band)
+    direct = {k: _lips_path(feats[reference], feats[k], fps_take=fps[k], band=band)
               for k in others}
     out = []
     for k in range(len(points)):
@@ -187,8 +188,7 @@ def align_takes_by_lips(points: Sequence[np.ndarray], fps: Sequence[float], *,
         ways = []
         for u in others:
             if u != k:
-                onto_u = _lips_path(points[u], points[k], fps_ref=fps[u], fps_take=fps[k],
-                                    band=band)
+                onto_u = _lips_path(feats[u], feats[k], fps_take=fps[k], band=band)
                 via = np.interp(onto_u, np.arange(len(points[u])), direct[u])
                 ways.append(float(np.mean(np.abs(via - direct[k]))))
         disagreement = min(ways) if ways else float("nan")
@@ -200,13 +200,12 @@ def align_takes_by_lips(points: Sequence[np.ndarray], fps: Sequence[float], *,
     return out
 
 
-def _lips_path(ref_points: np.ndarray, take_points: np.ndarray, *, fps_ref: float,
-               fps_take: float, band: float | None) -> np.ndarray:
-    """(T_take,) float: the reference frame each take frame maps to, the DTW path smoothed
-    over :data:`PATH_SMOOTH_S`."""
-    n_take = len(take_points)
-    path, _ = dtw(lip_features(ref_points, fps=fps_ref), lip_features(take_points, fps=fps_take),
-                  band=band)
+def _lips_path(ref_feats: np.ndarray, take_feats: np.ndarray, *, fps_take: float,
+               band: float | None) -> np.ndarray:
+    """(T_take,) float: the reference frame each take frame maps to, by DTW of the two takes'
+    :func:`lip_features`, the path smoothed over :data:`PATH_SMOOTH_S`."""
+    n_take = len(take_feats)
+    path, _ = dtw(ref_feats, take_feats, band=band)
     sums = np.bincount(path[:, 1], weights=path[:, 0], minlength=n_take)
     where = sums / np.bincount(path[:, 1], minlength=n_take)
     win = max(1, round(PATH_SMOOTH_S * fps_take) | 1)
