@@ -245,6 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--align", choices=("auto", "audio", "lips"), default="auto",
                        help="match the takes by their audio, by the lips (takes without "
                             "sound), or auto: the audio where every take has it (default)")
+    train.add_argument("--styles-from", action="append", default=[], metavar="DONOR",
+                       help="with one --take neutral=PATH: carry the styles of these model "
+                            "folders or donor banks onto the take (repeatable; 'bank': the "
+                            "shipped donor bank)")
     train.add_argument("--debug", action="store_true")
 
     synth = sub.add_parser("synth", help="render a synthetic talking-face clip with ground truth")
@@ -269,7 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     lm.add_argument("--debug", action="store_true")
 
     rec = sub.add_parser("record", help="record takes of your own face to train on")
-    rec.add_argument("--styles", metavar="S1,S2,…")
+    rec.add_argument("--styles", metavar="S1,S2,…",
+                     help="the styles to read, in order; 'neutral' alone: the other styles come "
+                          "from the shipped donor bank")
     rgroup = rec.add_mutually_exclusive_group()
     rgroup.add_argument("--passage", metavar="NAME")
     rgroup.add_argument("--text-file", metavar="FILE")

@@ -118,6 +118,37 @@ class PersonIdentity:
 # Calibration (training)
 
 
+#: The stranger bank's embeddings as shipped (``tools/build_strangers.py``): computing them
+#: takes ≈ 5 s of every training.
+STRANGERS_FILE = ("face", "strangers.npz")
+
+
+def _identity_sha256() -> str:
+    import hashlib
+
+    from espace_live.resources import model_path
+
+    return hashlib.sha256(model_path("face", "identity.onnx").read_bytes()).hexdigest()
+
+
+def shipped_stranger_bank() -> np.ndarray | None:
+    """The shipped stranger bank, or None when it is missing or made by another embedder.
+
+    Returns
+    -------
+    (N, 128) float32 ndarray or None
+    """
+    from espace_live.resources import model_path
+
+    path = model_path(*STRANGERS_FILE)
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        if str(z["identity_sha256"]) != _identity_sha256():
+            return None
+        return np.asarray(z["embeddings"], np.float32)
+
+
 def stranger_bank(landmarker: Any, embedder: FaceEmbedder) -> np.ndarray:
     """Embeddings of other people's faces, made from images that ship with scikit-image.
 
@@ -240,7 +271,8 @@ def identity_from_frames(
             altered += [emb.embed(v, points) for v in variants(image)]
     global _BANK
     if _BANK is None:  # the same faces for every training of a process
-        _BANK = stranger_bank(landmarker, emb)
+        shipped = shipped_stranger_bank() if embedder is None else None
+        _BANK = shipped if shipped is not None else stranger_bank(landmarker, emb)
     return calibrate(np.asarray(own), np.asarray(altered), _BANK)
 
 

@@ -257,6 +257,12 @@ class Restyler:
             training.get("tracker_residual_median", m.residual_threshold / 6.0)
         )
         self._judge_fitted = m.manifest.get("residual_measure") == "tracker_fit"
+        # A model from one neutral take has seen one look of its person: their other moods fit
+        # its appearance model worse than its threshold (W009's real moods 4.7–7.8 × the take's
+        # median residual against a threshold of 6 ×), so there the identity alone tells who it
+        # is, and the residual only tells a lost track (docs/method.md).
+        self._residual_judges = (self._person is None
+                                 or bool(training.get("residual_judges_person", True)))
         self._since_acquire = 0
         self._since_check = 0
         self._warned = False
@@ -525,7 +531,8 @@ class Restyler:
 
     def _decide_person(self) -> None:
         residual = float(np.min(self._verify))
-        if residual > self.model.residual_threshold:
+        if not np.isfinite(residual) or (self._residual_judges
+                                          and residual > self.model.residual_threshold):
             if len(self._verify) < VERIFY_FRAMES:
                 return  # not yet: keep looking
             self._refuse()

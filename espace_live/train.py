@@ -12,30 +12,36 @@ graphs, arrays and manifest are byte-identical with or without sidecars.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import itertools
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from espace_live.errors import InputError, NoFaceError, UsageError
 from espace_live.face.landmarker import FaceLandmarker
-from espace_live.face.mesh import SUBSET
+from espace_live.face.mesh import SUBSET, triangles
 from espace_live.face.tracker import JUDGE_ITERATIONS, EigenTracker, build_tracker_model
+from espace_live.face.warp import build_sampler, sample_texture
 from espace_live.learn import align, bilinear, capacity, lips
 from espace_live.learn.appearance import (
     AppearanceModel,
     fit_appearance_codes,
     recode,
+    reference_frame,
     truncate_appearance,
 )
+from espace_live.learn.donors import Donor, load_donors
 from espace_live.learn.mouth import build_mouth_bank
 from espace_live.learn.posture import posture_frame, training_postures
 from espace_live.learn.shape_pose import fit_shape_pose, fit_shape_pose_across, model_head_poses
+from espace_live.learn.transfer import NEUTRAL, CarriedTake, carry_styles
 from espace_live.media.audio import AudioTrack, read_audio
 from espace_live.media.frames import Frame
 from espace_live.media.source import open_source
@@ -96,6 +102,32 @@ class TakeTruth:
     content_time: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class Carried:
+    """Styles carried onto the one real take from donor models (:mod:`espace_live.learn.transfer`):
+    what :func:`train` learns from instead of takes of its own in those styles.
+
+    Attributes
+    ----------
+    points : (T, n, 2) float32 ndarray
+        The real take's landmarks (mesh subset, x, y; NaN without a face).
+    ref_shape, ref_size
+        The person's reference frame, in which every texture below is sampled.
+    textures : (T, P, 3) float32 ndarray
+        The real take's textures in that frame.
+    takes : tuple of CarriedTake
+    fps : float
+        The real take's frame rate.
+    """
+
+    points: np.ndarray
+    ref_shape: np.ndarray
+    ref_size: tuple[int, int]
+    textures: np.ndarray
+    takes: tuple[CarriedTake, ...]
+    fps: float = 30.0
+
+
 @dataclass(frozen=True)
 class TrainOptions:
     """The trainer's dimensions and choices (the ``train`` subcommand's options)."""
@@ -146,8 +178,8 @@ class TrainOptions:
     refine_texture_modes: int = 0
 
 
-def parse_takes(specs: Sequence[str]) -> list[Take]:
-    """Parse ``STYLE=PATH`` specs; styles must be distinct and at least two."""
+def parse_takes(specs: Sequence[str], *, least: int = 2) -> list[Take]:
+    """Parse ``STYLE=PATH`` specs; styles must be distinct and at least ``least``."""
     takes = []
     for spec in specs:
         style, sep, path = spec.partition("=")
@@ -157,8 +189,9 @@ def parse_takes(specs: Sequence[str]) -> list[Take]:
     styles = [t.style for t in takes]
     if len(set(styles)) != len(styles):
         raise UsageError("each style may have one take: " + ", ".join(styles))
-    if len(takes) < 2:
-        raise UsageError("training needs takes in at least two styles")
+    if len(takes) < least:
+        raise UsageError("training needs takes in at least two styles (or one neutral take "
+                         "and --styles-from)")
     for t in takes:
         if not t.path.exists():
             raise InputError(f"no such file: {t.path}")
@@ -170,11 +203,59 @@ def _fps(path: Path) -> float:
         return float(src.video.fps or 30.0)
 
 
+#: Decoded frames a training keeps in memory, in bytes: each take is read by several passes
+#: (landmarks, appearance, refining, mouth, calibration), and decoding it each time cost ≈ 5 s
+#: of a 15-s take's training. Takes past the budget are decoded again by every pass.
+FRAME_MEMORY = 2 << 30
+_kept: dict[Path, list[Frame]] | None = None
+
+
+@contextlib.contextmanager
+def _keeping_frames() -> Iterator[None]:
+    """Within the block, :func:`_frames` keeps each fully read take's frames (up to
+    :data:`FRAME_MEMORY` in all); they are dropped when the outermost block ends."""
+    global _kept
+    outer = _kept
+    if outer is None:
+        _kept = {}
+    try:
+        yield
+    finally:
+        if outer is None:
+            _kept = None
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _keeps_frames(fn: _F) -> _F:
+    """Run ``fn`` within :func:`_keeping_frames`."""
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        with _keeping_frames():
+            return fn(*args, **kwargs)
+    return run  # type: ignore[return-value]
+
+
 def _frames(path: Path) -> Iterator[Frame]:
+    kept = _kept
+    if kept is not None and path in kept:
+        yield from kept[path]
+        return
+    used = sum(f.image.nbytes for frames in (kept or {}).values() for f in frames)
+    keep: list[Frame] | None = [] if kept is not None else None
     with open_source(str(path)) as src:
         for item in src:
             if isinstance(item, Frame):
+                if keep is not None:
+                    used += item.image.nbytes
+                    if used > FRAME_MEMORY:
+                        keep = None
+                    else:
+                        keep.append(item)
                 yield item
+    if keep is not None and kept is not None:
+        kept[path] = keep
 
 
 def landmark_take(take: Take, *, landmarker: FaceLandmarker | None = None) -> TakeData:
@@ -182,16 +263,13 @@ def landmark_take(take: Take, *, landmarker: FaceLandmarker | None = None) -> Ta
     lm = landmarker or FaceLandmarker(tracking=True, max_faces=1)
     lm.reset()
     rows = []
-    with open_source(str(take.path)) as src:
-        fps = src.video.fps or 30.0
-        for item in src:
-            if not isinstance(item, Frame):
-                continue
-            faces = lm.process(item.image)
-            if faces:
-                rows.append(faces[0].landmarks[SUBSET].astype(np.float32))
-            else:
-                rows.append(np.full((len(SUBSET), 2), np.nan, np.float32))
+    fps = _fps(take.path)
+    for item in _frames(take.path):
+        faces = lm.process(item.image)
+        if faces:
+            rows.append(faces[0].landmarks[SUBSET].astype(np.float32))
+        else:
+            rows.append(np.full((len(SUBSET), 2), np.nan, np.float32))
     if not rows:
         raise InputError(f"{take.path} holds no video frame")
     data = TakeData(take=take, points=np.stack(rows), fps=float(fps), n_frames=len(rows))
@@ -411,6 +489,7 @@ def _shape_pose(app: AppearanceModel, data: list[TakeData], take_poses: list[np.
         return None, None  # too few frames even for the shared L: the shape change alone
 
 
+@_keeps_frames
 def train(
     takes: Sequence[Take],
     out_dir: str | Path,
@@ -418,6 +497,7 @@ def train(
     options: TrainOptions | None = None,
     progress: Callable[[str], None] | None = None,
     truth: Sequence[TakeTruth] | None = None,
+    carried: Carried | None = None,
 ) -> dict[str, Any]:
     """Train a model folder from takes of one text in several styles.
 
@@ -433,6 +513,9 @@ def train(
     truth : sequence of TakeTruth, optional
         One per take: the oracle's ground-truth points (no landmarker, no refining) and
         alignment (content time instead of DTW). Never a product path: benchmarks only.
+    carried : Carried, optional
+        The other styles carried onto the one take of ``takes`` (:func:`train_from_neutral`):
+        their frames are the take's own, so they align frame for frame.
 
     Returns
     -------
@@ -451,11 +534,20 @@ def train(
 
     if truth is not None and len(truth) != len(takes):
         raise UsageError("truth needs one entry per take")
+    if carried is not None:
+        if len(takes) != 1 or truth is not None:
+            raise UsageError("carried styles go with exactly one take of the person's own")
+        real_style = takes[0].style
+        takes = [*takes, *(Take(c.style, takes[0].path) for c in carried.takes)]
+        styles = [t.style for t in takes]
+        ref_style = real_style
+        if len(set(styles)) != len(styles):
+            raise UsageError("a carried style repeats the take's own: " + ", ".join(styles))
     if opts.align not in ALIGNMENTS:
         raise UsageError(f"--align must be one of {', '.join(ALIGNMENTS)}, got {opts.align!r}")
-    alignment = opts.align
+    alignment = "carried" if carried is not None else opts.align
     tracks: dict[Path, AudioTrack] = {}  # each take's audio, decoded once
-    if alignment != "lips":
+    if alignment not in ("lips", "carried"):
         silent = []
         for take in takes:
             try:
@@ -470,8 +562,14 @@ def train(
                 " without usable sound: the takes are aligned by the lips")
     t0 = time.perf_counter()
     landmarker = FaceLandmarker(tracking=True, max_faces=1)
-    data = []
+    data: list[TakeData] = []
     for k, take in enumerate(takes):
+        if carried is not None:
+            pts = carried.points if k == 0 else carried.takes[k - 1].points
+            d = TakeData(take=take, points=np.asarray(pts, np.float32),
+                         fps=carried.fps, n_frames=len(pts))
+            data.append(d)
+            continue
         say(f"landmarks: {take.style} ({take.path.name})")
         if truth is None:
             d = landmark_take(take, landmarker=landmarker)
@@ -494,10 +592,18 @@ def train(
 
     ks_fit = opts.shape_modes or opts.max_shape_modes
     kg_fit = opts.texture_modes or opts.max_texture_modes
-    fit = fit_appearance_codes(shapes, images(), shape_modes=ks_fit, texture_modes=kg_fit)
+    if carried is None:
+        fit = fit_appearance_codes(shapes, images(), shape_modes=ks_fit, texture_modes=kg_fit)
+    else:
+        fit = fit_appearance_codes(
+            shapes, np.concatenate([carried.textures, *(c.textures for c in carried.takes)]),
+            shape_modes=ks_fit, texture_modes=kg_fit, ref_shape=carried.ref_shape,
+            ref_size=carried.ref_size)
     app = fit.model
     refined = [d.points for d in data]
-    for r in range(opts.refine if truth is None else 0):
+    # Carried takes have no frames of their own to refine on (their points are the real take's,
+    # moved by the donors).
+    for r in range(opts.refine if truth is None and carried is None else 0):
         say(f"refining the training points ({r + 1}/{opts.refine})")
         # Each round starts from the last one's points: the registration improves by rounds.
         refined = refine_points(app, data, refined, texture_modes=opts.refine_texture_modes)
@@ -509,13 +615,15 @@ def train(
         d.codes = fit.codes[start : start + d.n_frames]
         start += d.n_frames
     say("the mouth's interior")
+    real = data[:1] if carried is not None else data  # the takes with frames of their own
     mouth_bank = build_mouth_bank([
         (styles.index(d.take.style), pts, (f.image for f in _frames(d.take.path)))
-        for d, pts in zip(data, refined, strict=True)])
+        for d, pts in zip(real, refined[: len(real)], strict=True)])
     timings["appearance_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    say(f"{'audio' if alignment == 'audio' else 'lip'} alignment")
+    say({"audio": "audio alignment", "lips": "lip alignment"}.get(
+        alignment, "carried styles: frame for frame with the take"))
     ref = data[styles.index(ref_style)]
     cols = []
     paths = {}
@@ -524,7 +632,10 @@ def train(
                                         reference=styles.index(ref_style), band=opts.dtw_band)
                if truth is None and alignment == "lips" else None)
     for k, d in enumerate(data):
-        if truth is not None:
+        if carried is not None:
+            pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
+            aligned_how[d.take.style] = "reference" if d is ref else "carried"
+        elif truth is not None:
             pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
                                            truth[k].content_time)
         elif by_lips is not None:
@@ -614,10 +725,10 @@ def train(
 
     t0 = time.perf_counter()
     say("calibrating the person check")
-    threshold, own = residual_threshold(app, data)
+    threshold, own = residual_threshold(app, real)
     say("calibrating the identity check")
     identity, identity_stats = identity_from_frames(
-        _identity_frames(data), landmarker=landmarker)
+        _identity_frames(real), landmarker=landmarker)
     timings["calibration_s"] = time.perf_counter() - t0
 
     aligned_by = "ground truth" if truth is not None else alignment
@@ -639,6 +750,9 @@ def train(
         "capacity": _capacity_stats(choice),
         "posture": posture is not None,
     }
+    if carried is not None:
+        stats["donors"] = {c.style: list(c.donors) for c in carried.takes}
+        stats["residual_judges_person"] = False  # one take's look: the identity decides
     t0 = time.perf_counter()
     say(f"writing {out_dir}")
     from espace_live.learn.report import training_report
@@ -647,6 +761,7 @@ def train(
         app=app, data=data, columns=columns, y3=y3, asymmetric=asym, paths=paths,
         ref=ref, residuals=own, threshold=threshold, styles=styles,
         alignment=aligned_by, aligned_how=aligned_how,
+        donors={c.style: list(c.donors) for c in carried.takes} if carried else None,
     )
     manifest = write_model_folder(
         out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,
@@ -666,3 +781,64 @@ def train(
     return {**manifest, "timings": timings, "bundle_starts": starts, "frame_pairs": paths,
             "take_points": {d.take.style: d.points for d in data},
             "take_fps": {d.take.style: d.fps for d in data}}
+
+
+@_keeps_frames
+def train_from_neutral(
+    take: Take,
+    donors: Sequence[str | Path | Donor],
+    out_dir: str | Path,
+    *,
+    options: TrainOptions | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """A model of a new person from one neutral take, with the donors' styles carried onto it
+    (DESIGN §1, "A new person from one neutral take"; :mod:`espace_live.learn.transfer`).
+
+    Parameters
+    ----------
+    take : Take
+        The person's take, in the style ``"neutral"`` (audio not needed).
+    donors : sequence of path or Donor
+        Model folders or donor banks of other people (``learn.donors``), each with a neutral
+        style; their other styles are averaged across the donors that have them.
+    out_dir, options, progress
+        As :func:`train`.
+
+    Returns
+    -------
+    dict
+        As :func:`train`; the manifest's ``training.donors`` names each style's donors.
+    """
+    say = progress or (lambda _m: None)
+    if take.style != NEUTRAL:
+        raise UsageError(f"--styles-from goes with one take in the {NEUTRAL!r} style, "
+                         f"got {take.style!r}")
+    if not take.path.exists():
+        raise InputError(f"no such file: {take.path}")
+    bank = [d for x in donors for d in ([x] if isinstance(x, Donor) else load_donors(x))]
+    say(f"landmarks: {take.style} ({take.path.name})")
+    data = landmark_take(take)
+    opts = options or TrainOptions()
+    if opts.refine:
+        # The donors' models were trained on refined points (the eigen-tracker's fit of the
+        # take's own appearance model): the person's points are read the same way, or the
+        # donors misread the content (docs/method.md, "A new person from one neutral take").
+        say("refining the take's points")
+        first = fit_appearance_codes(data.points, (f.image for f in _frames(take.path)),
+                                     shape_modes=opts.shape_modes or opts.max_shape_modes,
+                                     texture_modes=opts.texture_modes or opts.max_texture_modes)
+        data.points = refine_points(first.model, [data], [data.points],
+                                    texture_modes=opts.refine_texture_modes)[0]
+    ref_shape, ref_size = reference_frame(data.points)
+    sampler = build_sampler(ref_shape, np.ascontiguousarray(triangles(), np.int32), size=ref_size)
+    textures = np.zeros((data.n_frames, sampler.n_pixels, 3), np.float32)
+    ok = np.isfinite(data.points).all(axis=(1, 2))
+    for i, frame in enumerate(_frames(take.path)):
+        if i < data.n_frames and ok[i]:
+            sample_texture(sampler, frame.image, data.points[i], out=textures[i])
+    say("carrying the donors' styles: " + ", ".join(d.name for d in bank))
+    carried = carry_styles(bank, data.points, textures, person=sampler)
+    return train([take], out_dir, options=options, progress=progress,
+                 carried=Carried(points=data.points, ref_shape=ref_shape, ref_size=ref_size,
+                                 textures=textures, takes=tuple(carried), fps=data.fps))

@@ -440,3 +440,16 @@ def test_with_several_faces_only_this_person_is_restyled(
         assert np.array_equal(o.image[~actor_side], f.image[~actor_side])
         out_changed.append(o is not f)
     assert np.mean(out_changed) >= 0.97, stranger
+
+
+def test_the_shipped_stranger_bank_is_what_the_embedder_makes_of_the_strangers() -> None:
+    pytest.importorskip("skimage")
+    from espace_live.face.identity import FaceEmbedder
+    from espace_live.person import shipped_stranger_bank, stranger_bank
+
+    shipped = shipped_stranger_bank()
+    assert shipped is not None, "models/face/strangers.npz is missing or from another embedder"
+    fresh = stranger_bank(FaceLandmarker(tracking=True, max_faces=1), FaceEmbedder())
+    assert shipped.shape == fresh.shape
+    cos = np.sum(shipped * fresh, axis=1)
+    assert cos.min() > 0.999

@@ -287,6 +287,25 @@ def test_record_then_train_makes_a_model(synthetic_takes: list[Any], tmp_path: P
     assert model.styles == tuple(t.style for t in synthetic_takes)
 
 
+def test_one_neutral_take_trains_on_the_donor_bank_and_says_so(
+        synthetic_takes: list[Any], tmp_path: Path, camera_plays: list[Path],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from espace_live.model import load_model
+
+    neutral = next(t for t in synthetic_takes if t.style == "neutral")
+    camera_plays.append(neutral.path)
+    out, model_dir = tmp_path / "takes", tmp_path / "model"
+    code = main(["record", "--styles", "neutral", "--passage", "piper", "-o", str(out), "--yes",
+                 "--train", str(model_dir)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "the other styles are carried from the shipped donor bank" in err
+    model = load_model(model_dir)
+    assert model.styles == ("neutral", "happy", "angry", "sad", "surprised")
+    donors = model.manifest["training"]["donors"]
+    assert set(donors) == set(model.styles[1:]) and len(donors["happy"]) >= 4
+
+
 def test_check_take_flags_no_face_silence_and_length(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     clip = tmp_path / "clickflash.mkv"
@@ -396,7 +415,7 @@ def test_list_devices_on_this_machine(monkeypatch: pytest.MonkeyPatch,
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["--styles", "neutral", "--passage", "piper", "-o", "x"], "at least two"),
+    (["--styles", "happy", "--passage", "piper", "-o", "x"], "record neutral alone"),
     (["--styles", "a,a", "--passage", "piper", "-o", "x"], "once"),
     (["--styles", "a/b,c", "--passage", "piper", "-o", "x"], "bad style"),
     (["--styles", "a,b", "-o", "x"], "--passage NAME or --text-file"),

@@ -35,6 +35,11 @@ def main(args: argparse.Namespace) -> int:
               f"keep {ident['keep']:.3f} (cosine similarity with the template)")
     else:
         print("identity     none (an older model: the residual check alone)")
+    donors = m.get("training", {}).get("donors")
+    if isinstance(donors, dict) and donors:
+        print("carried    " + "; ".join(f"{st} from {', '.join(map(str, donors[st]))}"
+                                        for st in model.styles if st in donors)
+              + f" (one {m['training'].get('reference', 'neutral')} take of this person's own)")
     rows: list[tuple[str, str]] = []
     _flat("", m.get("training", {}), rows)
     for key, value in rows:

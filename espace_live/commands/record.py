@@ -65,16 +65,27 @@ def main(args: argparse.Namespace) -> int:
             first_length = check.duration
         takes.append((style, path))
 
-    specs = " ".join(f"--take {s}={p}" for s, p in takes)
-    _say(f"\nrecorded {len(takes)} takes in {out}")
+    alone = len(takes) == 1  # one neutral take: the shipped donor bank carries the styles
+    specs = " ".join(f"--take {s}={p}" for s, p in takes) + (" --styles-from bank" if alone
+                                                            else "")
+    _say(f"\nrecorded {len(takes)} take{'' if alone else 's'} in {out}")
     if not args.train:
-        _say(f"train on them with:\n  espace-live train {specs} -o MODEL_DIR")
+        _say(f"train on {'it' if alone else 'them'} with:\n  espace-live train {specs} "
+             "-o MODEL_DIR")
         return 0
-    from espace_live.train import Take, train
+    from espace_live.train import Take, train, train_from_neutral
 
     t0 = time.perf_counter()
-    result = train([Take(s, p) for s, p in takes], args.train,
-                   progress=lambda m: _say(f"espace-live: {m}"))
+    if alone:
+        from espace_live.resources import model_path
+
+        _say("espace-live: one neutral take: the other styles are carried from the shipped "
+             "donor bank (models/donors); record more styles for a model of your own moods")
+        result = train_from_neutral(Take(*takes[0]), [model_path("donors")], args.train,
+                                    progress=lambda m: _say(f"espace-live: {m}"))
+    else:
+        result = train([Take(s, p) for s, p in takes], args.train,
+                       progress=lambda m: _say(f"espace-live: {m}"))
     _say(f"espace-live: trained {', '.join(result['styles'])} in {time.perf_counter() - t0:.1f} s; "
          f"wrote {args.train} (report: {Path(args.train) / 'report.html'})")
     return 0
@@ -89,8 +100,9 @@ def _styles(spec: str | None) -> list[str]:
             raise UsageError(f"bad style name {s!r}: use letters, digits, '-' and '_'")
     if len(set(styles)) != len(styles):
         raise UsageError(f"each style may be recorded once: {spec}")
-    if len(styles) < 2:
-        raise UsageError("training needs takes in at least two styles: --styles neutral,happy")
+    if len(styles) < 2 and styles != ["neutral"]:
+        raise UsageError("record neutral alone (the donor bank carries the other styles) or at "
+                         "least two styles: --styles neutral,happy")
     return styles
 
 

@@ -5,12 +5,42 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
-from espace_live.train import TrainOptions, parse_takes, train
+from espace_live.errors import InputError, UsageError
+from espace_live.learn.transfer import NEUTRAL
+from espace_live.resources import model_path
+from espace_live.train import TrainOptions, parse_takes, train, train_from_neutral
+
+#: ``--styles-from bank``: the donor bank that ships in ``models/``.
+BANK = "bank"
+
+
+def donor_paths(specs: list[str]) -> list[Path]:
+    """``--styles-from`` values as folders (``bank``: the shipped donor bank)."""
+    out = []
+    for spec in specs:
+        path = model_path("donors") if spec == BANK else Path(spec)
+        if not path.is_dir():
+            raise InputError(f"--styles-from {spec}: no such model folder or donor bank")
+        out.append(path)
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
-    takes = parse_takes(args.take)
+    def say(m: str) -> None:
+        print(f"espace-live: {m}", file=sys.stderr, flush=True)
+
+    if args.styles_from:
+        if len(args.take) != 1:
+            raise UsageError("--styles-from goes with one --take neutral=PATH")
+        takes = parse_takes(args.take, least=1)
+        if takes[0].style != NEUTRAL:
+            raise UsageError(f"--styles-from goes with one take in the {NEUTRAL!r} style, "
+                             f"got {takes[0].style!r}")
+        donors = donor_paths(args.styles_from)
+    else:
+        takes = parse_takes(args.take)
     options = TrainOptions(
         shape_modes=args.shape_modes, texture_modes=args.texture_modes,
         content_dim=args.content_dim, style_dim=args.style_dim, bundle=args.bundle,
@@ -19,8 +49,11 @@ def main(args: argparse.Namespace) -> int:
         align=args.align,
     )
     t0 = time.perf_counter()
-    result = train(takes, args.output, options=options,
-                   progress=lambda m: print(f"espace-live: {m}", file=sys.stderr, flush=True))
+    if args.styles_from:
+        result = train_from_neutral(takes[0], donors, args.output,
+                                    options=options, progress=say)
+    else:
+        result = train(takes, args.output, options=options, progress=say)
     stats = result.get("training", {})
     print(f"espace-live: trained {', '.join(result['styles'])} on {stats.get('bundles')} bundles "
           f"in {time.perf_counter() - t0:.1f} s; wrote {args.output} (report: "

@@ -57,6 +57,9 @@ _ALIGNED_BY = {
     "lips": "DTW of the lips' openings and width (the takes have no usable sound); a take "
             "whose lips were not reliable enough was stretched linearly (the table says which)",
     "ground truth": "their ground-truth content time (the oracle)",
+    "carried": "construction: the styles without a take of their own were carried from donor "
+               "models onto the one take's frames (DESIGN §1, a new person from one neutral "
+               "take), frame for frame",
 }
 
 
@@ -74,9 +77,11 @@ def training_report(
     styles: list[str],
     alignment: str = "audio",
     aligned_how: dict[str, str] | None = None,
+    donors: dict[str, list[str]] | None = None,
 ) -> tuple[str, dict[str, bytes]]:
     """Build the report HTML and its PNG files (name → bytes); ``aligned_how`` names, per
-    style, how its take was matched (``"audio"``, ``"lips"``, ``"linear"``)."""
+    style, how its take was matched (``"audio"``, ``"lips"``, ``"linear"``, ``"carried"``);
+    ``donors``, per carried style, the donors it was carried from."""
     assets: dict[str, bytes] = {}
     ks = np.arange(1, len(app.shape_var) + 1)
     series = [("shape", ks, app.shape_var / app.shape_var.sum())]
@@ -95,7 +100,8 @@ def training_report(
         path_series.append((f"{d.take.style} (DTW)", pairs[:, 1], pairs[:, 0]))
         ct = _sidecar_content_time(d.take.path)
         err_text = "–"
-        if ct_ref is not None and ct is not None and d is not ref:
+        carried = (aligned_how or {}).get(d.take.style) == "carried"
+        if ct_ref is not None and ct is not None and d is not ref and not carried:
             gt = ground_truth_pairs(ct_ref, ct)
             path_series.append((f"{d.take.style} (truth)", gt[:, 1], gt[:, 0]))
             err = alignment_error(pairs, ct_ref, ct, d.fps)
@@ -125,6 +131,13 @@ def training_report(
                      else np.zeros(1)) for j, name in enumerate(styles)]
     assets["styles.png"] = plots.plot(style_series, title="style space (mean bundle, top 2 PCs)",
                                       xlabel="PC 1", ylabel="PC 2", points=True)
+    carried_text = ""
+    if donors:
+        carried_text = ("<p>Styles carried from other people's models onto this person's take "
+                        "(no take of their own): " + "; ".join(
+                            f"{html.escape(st)} from {html.escape(', '.join(names))}"
+                            for st, names in donors.items()) + ". The content is read from "
+                        "this person's own face at run time.</p>")
     table = "\n".join(
         "<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in row) + "</tr>" for row in rows
     )
@@ -149,7 +162,7 @@ explain {", ".join(f"{100 * v:.1f} %" for v in app.texture_explained)} (R, G, B)
 <h2>Alignment</h2>
 <p>The takes were matched frame to frame by {html.escape(_ALIGNED_BY.get(alignment, alignment))}.
 </p><img src="alignment.png" alt="DTW paths">
-<h2>Style space</h2><img src="styles.png" alt="style space">
+<h2>Style space</h2>{carried_text}<img src="styles.png" alt="style space">
 <h2>Reconstruction error per take</h2><img src="reconstruction.png" alt="reconstruction error">
 </body></html>
 """
