@@ -1,4 +1,5 @@
-"""``espace-live train``: takes of one text in several styles → a model folder."""
+"""``espace-live train``: takes of one text in several styles, or one neutral take and donors
+(``--styles-from``) → a model folder."""
 
 from __future__ import annotations
 
@@ -18,12 +19,13 @@ BANK = "bank"
 
 def donor_paths(specs: list[str]) -> list[Path]:
     """``--styles-from`` values as folders (``bank``: the shipped donor bank)."""
-    out = []
+    out: list[Path] = []
     for spec in specs:
         path = model_path("donors") if spec == BANK else Path(spec)
         if not path.is_dir():
             raise InputError(f"--styles-from {spec}: no such model folder or donor bank")
-        out.append(path)
+        if path.resolve() not in {p.resolve() for p in out}:  # a folder given twice counts once
+            out.append(path)
     return out
 
 

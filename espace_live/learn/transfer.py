@@ -1,18 +1,19 @@
 """Styles carried from donor models onto a new face (DESIGN §1, "A new person from one neutral
 take").
 
-A donor is an ordinary model folder, trained on another person's takes in several styles. The
-person gives one take in the neutral style. Every frame of it is carried into the donor's
-reference frame, restyled there by the donor's own bilinear model, and the change is carried
-back:
+A donor (:mod:`espace_live.learn.donors`: a model folder, or an entry of a donor bank) is
+another person's model, trained on their takes in several styles. The person gives one take in
+the neutral style. Every frame of it is carried into the donor's reference frame, restyled
+there by the donor's own bilinear model, and the change is carried back:
 
 - **shape**: the person's pose-normalised points, as a displacement from the person's own mean,
   scaled per axis by the ratio of the two faces' proportions and added to the donor's neutral
-  mean shape. The donor's change (its shape modes and the pose its styles hold with them,
-  ``learn.shape_pose``) comes back through the inverse scale and the person's pose;
-- **texture**: the person's texture relative to its own mean, times the donor's neutral mean
-  texture; the donor's texture change comes back as a relative change, resampled through the
-  shared mesh into the person's reference frame.
+  mean shape; the donor reads the content from that shape alone. Its change (its shape modes
+  and the pose its styles hold with them, ``learn.shape_pose``) comes back through the inverse
+  scale and the person's pose;
+- **texture**: the donor's texture change, relative to the donor's neutral texture, read
+  through the shared mesh at the person's texels and laid on the person's own texture (so the
+  person's light and skin stay theirs).
 
 What comes back is each style's frames *of this person*: points and textures frame for frame
 with the neutral take, aligned exactly, so the ordinary trainer learns the person's own
@@ -29,10 +30,7 @@ import numpy as np
 
 from espace_live.errors import ModelError, UsageError
 from espace_live.face.warp import TextureSampler
-from espace_live.learn.appearance import (
-    decode,
-    normalise,
-)
+from espace_live.learn.appearance import decode, normalise
 from espace_live.learn.bilinear import ridge_pinv
 from espace_live.learn.donors import Donor
 from espace_live.learn.shape_pose import style_pose_change
