@@ -312,7 +312,7 @@ def audio_pairs(ref: TakeData, take: TakeData, *, band: float) -> np.ndarray:
     Takes without sound go by :func:`~espace_live.learn.lips.align_takes_by_lips` (all takes at
     once: its reliability test compares them)."""
     if take is ref:
-        pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
+        pairs = align.identity_map(ref.n_frames)
     else:
         path, _ = align.align_takes(ref.features, take.features, band=band)
         pairs = align.frame_map(
@@ -633,7 +633,7 @@ def train(
                if truth is None and alignment == "lips" else None)
     for k, d in enumerate(data):
         if carried is not None:
-            pairs = np.stack([np.arange(ref.n_frames)] * 2, axis=1)
+            pairs = align.identity_map(ref.n_frames)
             aligned_how[d.take.style] = "reference" if d is ref else "carried"
         elif truth is not None:
             pairs = align.content_time_map(truth[styles.index(ref_style)].content_time,
@@ -750,8 +750,9 @@ def train(
         "capacity": _capacity_stats(choice),
         "posture": posture is not None,
     }
-    if carried is not None:
-        stats["donors"] = {c.style: list(c.donors) for c in carried.takes}
+    donors = {c.style: list(c.donors) for c in carried.takes} if carried is not None else None
+    if donors is not None:
+        stats["donors"] = donors
         stats["residual_judges_person"] = False  # one take's look: the identity decides
     t0 = time.perf_counter()
     say(f"writing {out_dir}")
@@ -761,7 +762,7 @@ def train(
         app=app, data=data, columns=columns, y3=y3, asymmetric=asym, paths=paths,
         ref=ref, residuals=own, threshold=threshold, styles=styles,
         alignment=aligned_by, aligned_how=aligned_how,
-        donors={c.style: list(c.donors) for c in carried.takes} if carried else None,
+        donors=donors,
     )
     manifest = write_model_folder(
         out_dir, appearance=app, asymmetric=asym, symmetric=sym, styles=styles,

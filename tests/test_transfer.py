@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,21 @@ def test_one_neutral_take_trains_a_model_with_the_donors_styles(
     assert "carried    happy from default" in info.stdout.decode()
 
 
+def _to_happy(model: Any, images: list[np.ndarray], *,
+              warn: Callable[[str], None] = lambda _m: None) -> tuple[list[np.ndarray],
+                                                                     np.ndarray]:
+    """The Restyler's neutral → happy output of every frame, and which frames it changed."""
+    r = Restyler(model, style="happy", source_style="neutral", warn=warn)
+    frames = [Frame(im, i, None, i) for i, im in enumerate(images)]
+    out: list[Frame] = []
+    for f in frames:
+        out += r.push(f)
+    out += r.flush()
+    assert len(out) == len(frames)
+    return ([o.image for o in out],
+            np.array([o is not f for o, f in zip(out, frames, strict=True)]))
+
+
 def test_the_carried_style_moves_an_unseen_clip_towards_the_truth(
         neutral_model: tuple[Path, Any], person: dict[str, Path]) -> None:
     model = load_model(neutral_model[0])
@@ -109,18 +125,11 @@ def test_the_carried_style_moves_an_unseen_clip_towards_the_truth(
     truth = list(decode_frames(person["truth"]))
     side_in = np.load(person["clip"].with_suffix(".npz"))["landmarks"]
     side_t = np.load(person["truth"].with_suffix(".npz"))["landmarks"]
-    r = Restyler(model, style="happy", source_style="neutral", warn=lambda _m: None)
-    frames = [Frame(im, i, None, i) for i, im in enumerate(inputs)]
-    out: list[Frame] = []
-    for f in frames:
-        out += r.push(f)
-    out += r.flush()
-    assert len(out) == len(frames)
-    restyled = sum(o is not f for o, f in zip(out, frames, strict=True))
-    assert restyled >= 0.9 * len(frames)  # the person's own face, kept by the person check
+    out, changed = _to_happy(model, inputs)
+    assert changed.sum() >= 0.9 * len(inputs)  # the person's own face, kept by the person check
     masks = [quality.face_mask(im.shape, a, b) for im, a, b in zip(inputs, side_in, side_t,
                                                                    strict=True)]
-    ratio = quality.residual_ratio([o.image for o in out], inputs, truth, masks)
+    ratio = quality.residual_ratio(out, inputs, truth, masks)
     assert ratio < 0.97, ratio
 
 
@@ -132,13 +141,8 @@ def test_a_neutral_only_model_refuses_another_face(neutral_model: tuple[Path, An
     render_clip(tmp_path / "a.mp4", style="neutral", text=TEXT, seed=4)  # the astronaut
     model = load_model(neutral_model[0])
     said: list[str] = []
-    r = Restyler(model, style="happy", source_style="neutral", warn=said.append)
-    frames = [Frame(im, i, None, i) for i, im in enumerate(decode_frames(tmp_path / "a.mp4"))]
-    out: list[Frame] = []
-    for f in frames:
-        out += r.push(f)
-    out += r.flush()
-    assert all(o is f for o, f in zip(out, frames, strict=True))
+    _, changed = _to_happy(model, list(decode_frames(tmp_path / "a.mp4")), warn=said.append)
+    assert not changed.any()
     assert said == [STRANGER_MESSAGE]
 
 

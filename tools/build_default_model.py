@@ -27,20 +27,22 @@ SEED = 2002  # the paper's year
 MAX_BYTES = 10_000_000
 
 
-def build(out: Path, *, styles: tuple[str, ...] = STYLES, passage: str = "alice") -> dict:
-    """Render one take per style and train ``out`` from them; returns the manifest."""
+def build(out: Path, *, styles: tuple[str, ...] = STYLES, passage: str = "alice",
+          actor: str | None = None) -> dict:
+    """Render one take per style (of ``actor``, default the astronaut) and train ``out`` from
+    them; returns the manifest."""
     with tempfile.TemporaryDirectory(prefix="espace-default-") as tmp:
         takes = []
         for i, style in enumerate(styles):
             path = Path(tmp) / f"{style}.mp4"
-            print(f"rendering {style} …", file=sys.stderr)
-            render_clip(path, style=style, passage=passage, seed=SEED + i)
+            print(f"rendering {actor or 'astronaut'} {style} …", file=sys.stderr)
+            render_clip(path, style=style, passage=passage, seed=SEED + i, actor=actor)
             takes.append(Take(style, path))
         manifest = train(takes, out, options=TrainOptions(basis_dtype="float16"),
                          progress=lambda m: print(m, file=sys.stderr))
     size = sum(f.stat().st_size for f in out.iterdir())
     if size > MAX_BYTES:
-        raise SystemExit(f"models/default is {size} bytes, over the {MAX_BYTES} budget")
+        raise SystemExit(f"{out} is {size} bytes, over the {MAX_BYTES} budget")
     print(f"wrote {out} ({size / 1e6:.2f} MB)", file=sys.stderr)
     return manifest
 

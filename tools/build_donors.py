@@ -21,15 +21,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+# build_default_model.py sits beside this script, whose folder Python puts on sys.path.
+from build_default_model import MAX_BYTES, SEED, STYLES  # noqa: E402
+from build_default_model import build as build_model  # noqa: E402
+
 from espace_live.learn.donors import donor_from_model, save_bank  # noqa: E402
 from espace_live.model import load_model  # noqa: E402
 from espace_live.synth.actors import ACTORS, get_actor  # noqa: E402
-from espace_live.synth.clip import render_clip  # noqa: E402
-from espace_live.train import Take, train  # noqa: E402
-
-STYLES = ("neutral", "happy", "angry", "sad", "surprised")
-SEED = 2002  # as tools/build_default_model.py
-MAX_BYTES = 10_000_000
 
 
 def build(out: Path, *, actors: tuple[str, ...] = tuple(ACTORS)) -> Path:
@@ -39,14 +37,8 @@ def build(out: Path, *, actors: tuple[str, ...] = tuple(ACTORS)) -> Path:
             if name == "astronaut":
                 folder = ROOT / "models" / "default"
             else:
-                takes = []
-                for i, style in enumerate(STYLES):
-                    path = Path(tmp) / f"{name}_{style}.mp4"
-                    print(f"rendering {name} {style} …", file=sys.stderr)
-                    render_clip(path, style=style, passage="alice", seed=SEED + i, actor=name)
-                    takes.append(Take(style, path))
                 folder = Path(tmp) / f"model_{name}"
-                train(takes, folder, progress=lambda m: print(m, file=sys.stderr))
+                build_model(folder, actor=name)
             donor = donor_from_model(load_model(folder), name=name)
             donors.append(dataclasses.replace(donor, source={
                 "actor": name, "photo": get_actor(name).source, "passage": "alice",

@@ -55,6 +55,22 @@ def _accepted(model: Any, frames: list[np.ndarray]) -> int:
     return int(_run(model, frames)["changed"].sum())
 
 
+def accepted_in(model: Any, clips: dict[str, Path], level: str) -> dict[str, dict[str, int]]:
+    """Per clip, the frames the model restyles (``CHECK_FRAMES[level]`` of each) and how many
+    were shown."""
+    out = {}
+    for name, path in clips.items():
+        frames = _decode(path, CHECK_FRAMES[level])
+        out[name] = {"restyled": _accepted(model, frames), "frames": len(frames)}
+    return out
+
+
+def stranger_clips(level: str) -> dict[str, Path]:
+    """Every real person in ``realclips`` but W009 (two with ``--quick``), by relative path."""
+    clips = sorted(p for p in REALCLIPS.rglob("*.mp4") if W009 not in p.parents)
+    return {str(p.relative_to(REALCLIPS)): p for p in (clips[:2] if level == "quick" else clips)}
+
+
 def _sheet(rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> bytes:
     """Input, output, real recording side by side, a row per style; PNG bytes."""
     import cv2
@@ -159,16 +175,8 @@ def bench_realface(budget: Budget) -> dict[str, Any]:
                 "restyled_frames": restyled, "frames": len(out)}
             mid = len(out) // 2
             rows.append((target, source[mid], out[mid], real[len(real) // 2]))
-        unseen = {}
-        for s in UNSEEN[level]:
-            frames = _decode(W009 / TAKES[s], CHECK_FRAMES[level])
-            unseen[s] = {"restyled": _accepted(model, frames), "frames": len(frames)}
-        strangers = {}
-        clips = sorted(p for p in REALCLIPS.rglob("*.mp4") if W009 not in p.parents)
-        for path in clips[:2] if level == "quick" else clips:
-            frames = _decode(path, CHECK_FRAMES[level])
-            strangers[str(path.relative_to(REALCLIPS))] = {
-                "restyled": _accepted(model, frames), "frames": len(frames)}
+        unseen = accepted_in(model, {s: W009 / TAKES[s] for s in UNSEEN[level]}, level)
+        strangers = accepted_in(model, stranger_clips(level), level)
     key = f"sheet-{id(per_style)}"
     _SHEETS[key] = _sheet(rows)
     ratios = [v["ratio"] for v in per_style.values()]

@@ -112,15 +112,15 @@ def _actor(actor: str, names: tuple[str, ...], budget: Budget, tmp: Path) -> dic
 
 def _real(budget: Budget, tmp: Path) -> dict[str, Any]:
     from espace_live.bench import quality
-    from espace_live.bench.bench_person import REALCLIPS, _decode
+    from espace_live.bench.bench_person import _decode
     from espace_live.bench.bench_realface import (
-        CHECK_FRAMES,
         TAKES,
         TRAINED,
         UNSEEN,
         W009,
-        _accepted,
         _restyle,
+        accepted_in,
+        stranger_clips,
     )
     from espace_live.model import load_model
     from espace_live.resources import model_path
@@ -144,27 +144,18 @@ def _real(budget: Budget, tmp: Path) -> dict[str, Any]:
         lm_real = detect_landmarks(iter(_decode(W009 / TAKES[target], None)))
         per_style[target] = {"ratio": quality.feature_ratio(lm_in, lm_out, lm_real),
                              "restyled_frames": restyled, "frames": len(out)}
-    moods = {}
-    for s in (*TRAINED[level][1:], *UNSEEN[level]):
-        frames = _decode(W009 / TAKES[s], CHECK_FRAMES[level])
-        moods[s] = {"restyled": _accepted(model, frames), "frames": len(frames)}
-    strangers = {}
-    clips = sorted(p for p in REALCLIPS.rglob("*.mp4") if W009 not in p.parents)
-    for path in clips[:2] if level == "quick" else clips:
-        frames = _decode(path, CHECK_FRAMES[level])
-        strangers[str(path.relative_to(REALCLIPS))] = {
-            "restyled": _accepted(model, frames), "frames": len(frames)}
+    moods = accepted_in(model, {s: W009 / TAKES[s] for s in (*TRAINED[level][1:],
+                                                             *UNSEEN[level])}, level)
+    strangers = accepted_in(model, stranger_clips(level), level)
     return {"folder": "../shared/realclips/mead-W009", "train_s": train_s,
             "per_style": per_style,
             "mean_ratio": float(np.mean([v["ratio"] for v in per_style.values()])),
             "moods": moods, "strangers": strangers}
 
 
-def _share(rows: dict[str, dict[str, int]]) -> tuple[int, int]:
-    return sum(r["restyled"] for r in rows.values()), sum(r["frames"] for r in rows.values())
-
-
 def _render(r: dict[str, Any]) -> str:
+    from espace_live.bench.bench_realface import _share
+
     lines = ["Models from each actor's neutral take of `alice` alone, the other actors' full "
              "models as donors; held-out `piper` clips, the first "
              f"{r['frames_per_clip']} frames, every source → target pair (residual ratio, "
@@ -211,14 +202,14 @@ def bench_transfer(budget: Budget) -> dict[str, Any]:
 
     names = ACTORS[budget] or tuple(ALL_ACTORS)
     actors: dict[str, dict[str, Any]] = {}
+    from espace_live.bench.bench_realface import _accepted
+
     with scratch_dir() as name:
         tmp = Path(name)
         every = tuple(ALL_ACTORS)
         for actor in names:
             actors[actor] = _actor(actor, every, budget, tmp)
         for actor, a in actors.items():  # the person check: every other actor is a stranger
-            from espace_live.bench.bench_realface import _accepted
-
             restyled = frames = 0
             for other, b in actors.items():
                 if other != actor:

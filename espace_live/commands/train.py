@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 from espace_live.errors import InputError, UsageError
-from espace_live.learn.transfer import NEUTRAL
 from espace_live.resources import model_path
 from espace_live.train import TrainOptions, parse_takes, train, train_from_neutral
 
@@ -37,9 +36,6 @@ def main(args: argparse.Namespace) -> int:
         if len(args.take) != 1:
             raise UsageError("--styles-from goes with one --take neutral=PATH")
         takes = parse_takes(args.take, least=1)
-        if takes[0].style != NEUTRAL:
-            raise UsageError(f"--styles-from goes with one take in the {NEUTRAL!r} style, "
-                             f"got {takes[0].style!r}")
         donors = donor_paths(args.styles_from)
     else:
         takes = parse_takes(args.take)

@@ -632,6 +632,12 @@ def content_time_map(ct_ref: np.ndarray, ct_take: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate(pairs).astype(np.int64), axis=0)
 
 
+def identity_map(n: int) -> np.ndarray:
+    """(n, 2) int64 frame pairs of a take with itself (the reference, or frames made from it),
+    as :func:`frame_map`."""
+    return np.stack([np.arange(n)] * 2, axis=1)
+
+
 def linear_stretch_map(n_take: int, n_ref: int) -> np.ndarray:
     """The linear-stretch baseline: a take mapped to the reference by one uniform time scale.
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from espace_live.errors import InputError
 from espace_live.face.mesh import SUBSET, subset_positions
-from espace_live.learn.align import dtw, linear_stretch_map
+from espace_live.learn.align import dtw, identity_map, linear_stretch_map
 
 #: Pairs of points (indices into the 468) whose distance is an opening of the lips: the inner
 #: and the outer contour, each at its middle and a third of the way to either corner (the
@@ -179,7 +179,7 @@ def align_takes_by_lips(points: Sequence[np.ndarray], fps: Sequence[float], *,
     out = []
     for k in range(len(points)):
         if k == reference:
-            out.append(LipsAlignment(np.stack([np.arange(n_ref)] * 2, axis=1), "reference",
+            out.append(LipsAlignment(identity_map(n_ref), "reference",
                                      0.0, 0.0))
             continue
         n_take = len(points[k])

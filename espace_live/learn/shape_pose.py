@@ -279,14 +279,15 @@ def fit_shape_pose_across(
 
 def style_pose_change(style_pose: np.ndarray, b: np.ndarray, db: np.ndarray,
                       source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(4,) the styles' own pose change of a restyle: ``Σ w_t M_tᵀ(b + Δb) − Σ w_s M_sᵀ b``.
+    """The styles' own pose change of a restyle: ``Σ w_t M_tᵀ(b + Δb) − Σ w_s M_sᵀ b``.
 
     Parameters
     ----------
     style_pose : (S, Ks, 4) ndarray
         M of :func:`fit_shape_pose_across`, in the model's style order.
-    b, db : (Ks,) ndarray
-        The frame's shape parameters and their change.
+    b, db : (Ks,) or (T, Ks) ndarray
+        The frame's (or each frame's) shape parameters and their change; the result is (4,)
+        or (T, 4).
     source, target : (S,) ndarray
         Style weights of the input and of the output.
     """

@@ -215,8 +215,7 @@ def carry_donor(donor: Donor, points: np.ndarray, textures: np.ndarray, *,
         bs = dy[:, : app.Ks] / np.float32(app.ws)
         dx = (bs @ app.delta_shape.T).reshape(len(dy), -1, 2)
         if donor.style_pose is not None:
-            a = np.stack([style_pose_change(donor.style_pose, b_held[i], bs[i], eye[ns], eye[s])
-                          for i in range(len(dy))])
+            a = style_pose_change(donor.style_pose, b_held, bs, eye[ns], eye[s])  # (T, 4)
             dx = dx + (a.astype(np.float32) @ app.pose_generators.T).reshape(dx.shape)
         move = np.einsum("tij,tnj->tni", linear, dx / scale.astype(np.float32)).astype(np.float32)
         move[~ok] = np.nan
