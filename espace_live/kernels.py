@@ -14,7 +14,9 @@ failing).
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,6 +28,40 @@ from numba.core import config as _config
 __all__ = ["fallback_cache_dir", "kernel"]
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _blas_alone() -> None:
+    """Load SciPy's BLAS module by itself, before numba looks for it.
+
+    At its first kernel numba checks that BLAS is there with ``import
+    scipy.linalg.cython_blas``, which runs the whole ``scipy.linalg`` package (≈ 0.4 s of every
+    start, docs/method.md "Start-up"). No kernel here calls BLAS, and the check only needs the
+    extension module, which loads in a few milliseconds on its own. Where SciPy's layout is not
+    the expected one nothing is done, and numba imports the package as before.
+    """
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    try:
+        scipy = importlib.util.find_spec("scipy")
+        if scipy is None or not scipy.submodule_search_locations:
+            return
+        folder = Path(next(iter(scipy.submodule_search_locations))) / "linalg"
+        found = sorted(folder.glob("cython_blas.*.so")) + sorted(folder.glob("cython_blas.*.pyd"))
+        if not found:
+            return
+        spec = importlib.util.spec_from_file_location(name, found[0])
+        if spec is None or spec.loader is None:
+            return
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    except Exception:  # any failure leaves numba's own import to do it
+        sys.modules.pop(name, None)
+
+
+# Before any kernel is called: numba looks for BLAS when it first loads one.
+_blas_alone()
 
 
 def fallback_cache_dir() -> Path:

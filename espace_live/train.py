@@ -176,6 +176,20 @@ class TrainOptions:
     refine: int = 1
     #: Texture modes per channel of the refining fit (:func:`refine_points`).
     refine_texture_modes: int = 0
+    #: Shape modes of the refining fit (None: all the appearance fit's). Measured on the tuning
+    #: actors, refining in the 8 leading modes (jaw, smile, brows, nod: ≈ 99 % of the shape
+    #: variance) restyles better than in all 64, although its points are a little further from
+    #: the truth frame to frame (docs/method.md, "Refining in the leading modes").
+    refine_shape_modes: int | None = 8
+
+
+#: How a model meant as a donor of styles (``train --styles-from``, the shipped bank) is
+#: trained: its points refined in every shape mode, 16 shape modes kept. A donor is read through
+#: the shapes carried into it, and points refined in every mode keep more of each style's shape
+#: change. Hopper from its neutral take with three donors, residual ratio: 0.657 so, 0.761
+#: refined in 16 modes, 0.779 with the product trainer's 8 (docs/method.md, "Donors refined in
+#: every mode").
+DONOR_OPTIONS = TrainOptions(refine_shape_modes=None, shape_modes=16)
 
 
 def parse_takes(specs: Sequence[str], *, least: int = 2) -> list[Take]:
@@ -355,6 +369,13 @@ def _tracker_for(model: AppearanceModel, texture_modes: int | None = None,
         shape_modes=model.Ps, shape_var=model.shape_var, tex_mean=model.g0, tex_modes=pg,
         ws=model.ws, wg=model.wg,
     ), **options)
+
+
+def _refining_model(model: AppearanceModel, opts: TrainOptions) -> AppearanceModel:
+    ks = opts.refine_shape_modes
+    if ks is None or ks >= model.Ks:
+        return model
+    return truncate_appearance(model, shape_modes=ks, texture_modes=model.Kg)
 
 
 def refine_points(model: AppearanceModel, takes: list[TakeData],
@@ -590,7 +611,9 @@ def train(
             for f in _frames(d.take.path):
                 yield f.image
 
-    ks_fit = opts.shape_modes or opts.max_shape_modes
+    # The fit keeps every mode it may: the refining fit takes its own (refine_shape_modes) and
+    # the model its validated or given Ks, both truncations of this one.
+    ks_fit = max(opts.shape_modes or 0, opts.max_shape_modes)
     kg_fit = opts.texture_modes or opts.max_texture_modes
     if carried is None:
         fit = fit_appearance_codes(shapes, images(), shape_modes=ks_fit, texture_modes=kg_fit)
@@ -606,7 +629,8 @@ def train(
     for r in range(opts.refine if truth is None and carried is None else 0):
         say(f"refining the training points ({r + 1}/{opts.refine})")
         # Each round starts from the last one's points: the registration improves by rounds.
-        refined = refine_points(app, data, refined, texture_modes=opts.refine_texture_modes)
+        refined = refine_points(_refining_model(app, opts), data, refined,
+                                texture_modes=opts.refine_texture_modes)
         fit = fit_appearance_codes(np.concatenate(refined), images(),
                                    shape_modes=ks_fit, texture_modes=kg_fit)
         app = fit.model
@@ -680,7 +704,8 @@ def train(
     say("choosing the model's capacity")
     choice = _capacity(app, columns, opts, post_cols)
     cap = choice.best if choice is not None else capacity.Capacity(
-        int(ks_fit), int(kg_fit), int(opts.content_dim or 10), float(opts.ridge or 0.15))
+        int(opts.shape_modes or ks_fit), int(kg_fit), int(opts.content_dim or 10),
+        float(opts.ridge or 0.15))
     if (cap.shape_modes, cap.texture_modes) != (app.Ks, app.Kg):
         full = app
         app = truncate_appearance(full, shape_modes=cap.shape_modes,
@@ -746,6 +771,8 @@ def train(
                                                np.linalg.norm(bilinear.stack(y3))), 6),
         "tracker_residual_median": round(float(np.median(own)), 4),
         "refine_rounds": int(opts.refine if truth is None else 0),
+        "refine_shape_modes": (None if truth is not None or not opts.refine
+                               else opts.refine_shape_modes),
         "ridge": float(cap.ridge),
         "capacity": _capacity_stats(choice),
         "posture": posture is not None,
@@ -824,12 +851,14 @@ def train_from_neutral(
     if opts.refine:
         # The donors' models were trained on refined points (the eigen-tracker's fit of the
         # take's own appearance model): the person's points are read the same way, or the
-        # donors misread the content (docs/method.md, "A new person from one neutral take").
+        # donors misread the content (docs/method.md, "A new person from one neutral take"),
+        # and in every mode, as DONOR_OPTIONS refines a donor's.
         say("refining the take's points")
         first = fit_appearance_codes(data.points, (f.image for f in _frames(take.path)),
-                                     shape_modes=opts.shape_modes or opts.max_shape_modes,
+                                     shape_modes=max(opts.shape_modes or 0, opts.max_shape_modes),
                                      texture_modes=opts.texture_modes or opts.max_texture_modes)
-        data.points = refine_points(first.model, [data], [data.points],
+        data.points = refine_points(_refining_model(first.model, DONOR_OPTIONS), [data],
+                                    [data.points],
                                     texture_modes=opts.refine_texture_modes)[0]
     ref_shape, ref_size = reference_frame(data.points)
     sampler = build_sampler(ref_shape, np.ascontiguousarray(triangles(), np.int32), size=ref_size)

@@ -68,3 +68,18 @@ def test_the_default_grid_stays_within_what_the_model_has() -> None:
     grid = default_grid(max_shape=32, max_texture=8, n_columns=12)
     assert grid and all(g.shape_modes <= 32 and g.texture_modes <= 8 and g.content_dim < 12
                         for g in grid)
+
+
+def test_a_truncation_pays_for_the_change_its_dropped_modes_lose() -> None:
+    # The style change lives in the last shape modes only: a candidate that drops them must
+    # score as leaving the shape untouched, not as perfect on the modes it kept.
+    rng = np.random.default_rng(3)
+    bs, bg, sv, tv = _data(rng, j=4, noise=0.05)
+    bs[:, :, :8] = 0.05 * rng.standard_normal(bs[:, :, :8].shape)
+    sv = np.var(bs, axis=(0, 1))
+    cands = [Capacity(4, 4, 4, 0.05), Capacity(12, 4, 4, 0.05)]
+    choice = choose_capacity(bs, bg, sv, tv, bundle=1, slot=0, candidates=cands)
+    errs = {int(r["shape_modes"]): r["shape_error"] for r in choice.curve}
+    assert errs[4] > 0.95
+    assert errs[12] < 0.5
+    assert choice.best.shape_modes == 12

@@ -20,6 +20,7 @@ from espace_live.learn.donors import (
 from espace_live.learn.transfer import NEUTRAL, carry_donor
 from espace_live.model import load_model
 from espace_live.resources import model_path
+from espace_live.train import DONOR_OPTIONS
 
 
 def test_a_bank_gives_back_the_donor_it_was_written_from(tmp_path: Path) -> None:
@@ -86,3 +87,5 @@ def test_the_shipped_bank_holds_every_synthetic_actor_in_under_10_mb() -> None:
     for d, entry in zip(donors, meta["donors"], strict=True):
         assert set(d.styles) == {"neutral", "happy", "angry", "sad", "surprised"}
         assert entry["source"]["photo"] and entry["source"]["passage"] == "alice"
+        # Trained as a donor is (train.DONOR_OPTIONS), not as the product trainer's default.
+        assert d.appearance.Ks == DONOR_OPTIONS.shape_modes

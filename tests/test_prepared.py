@@ -154,16 +154,18 @@ def test_what_the_cache_cannot_hold_is_returned_unchanged(cache: Path) -> None:
     assert not list(cache.glob("*.npz"))
 
 
-def test_a_warm_start_imports_neither_scipy_part(cache: Path) -> None:
+def test_a_warm_start_imports_no_scipy_package(cache: Path) -> None:
     # What loading builds needs scipy.ndimage and scipy.spatial (≈ 0.3 s to import); read back
-    # from the cache, a restyle needs neither.
+    # from the cache, a restyle needs neither, nor scipy.linalg (numba's BLAS check finds the
+    # one extension module it needs loaded alone: espace_live.kernels).
     code = ("import sys, numpy as np; from espace_live.restyle import Restyler;"
             "from espace_live.media.frames import Frame;"
             "r = Restyler(None, style='neutral', source_style='happy', warn=lambda m: None);"
             "r.prepare(); img = np.full((240, 320, 3), 90, np.uint8);"
             "[r.push(Frame(img, i, None, i), points=r.model.appearance.ref_shape * 1.0)"
             " for i in range(3)]; r.flush();"
-            "print(sorted(m for m in ('scipy.ndimage', 'scipy.spatial') if m in sys.modules))")
+            "print(sorted(m for m in ('scipy.ndimage', 'scipy.spatial', 'scipy.linalg')"
+            " if m in sys.modules))")
     env = {**os.environ, "ESPACE_LIVE_CACHE_DIR": str(cache)}
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            check=True, env=env).stdout.strip() for _ in range(2)]

@@ -117,7 +117,7 @@ def test_bad_takes_are_refused(tmp_path: Path) -> None:
 def test_refined_training_points_follow_the_face_more_closely(takes: list[Take]) -> None:
     from espace_live.face import mesh
     from espace_live.learn.appearance import fit_appearance_codes, normalise
-    from espace_live.train import _frames, refine_points
+    from espace_live.train import _frames, _refining_model, refine_points
 
     data = [landmark_take(t) for t in takes]
     truth = [np.load(t.path.with_suffix(".npz"))["landmarks"][:, SUBSET] for t in takes]
@@ -142,6 +142,12 @@ def test_refined_training_points_follow_the_face_more_closely(takes: list[Take])
     after = moving_error(refined)
     assert after < 0.9 * before
     assert mesh.SUBSET.size == refined[0].shape[1]
+    # The trainer's refining fit, in the leading modes only, follows the face too, if less
+    # closely (docs/method.md, "Refining in the leading modes": it restyles better).
+    leading = _refining_model(app, TrainOptions())
+    assert leading.Ks == TrainOptions().refine_shape_modes < app.Ks
+    assert after < moving_error(refine_points(leading, data, [d.points for d in data])) \
+        < 0.95 * before
 
 
 def test_the_model_records_its_validated_capacity_and_gains(trained: tuple[Path, dict]) -> None:
@@ -158,6 +164,7 @@ def test_the_model_records_its_validated_capacity_and_gains(trained: tuple[Path,
     gains = model.manifest["restyle"]
     assert 0.0 <= gains["shape_gain"] <= 2.0 and 0.0 <= gains["texture_gain"] <= 2.0
     assert model.posture is None and model.K == model.appearance.K  # posture is off by default
+    assert result["training"]["refine_shape_modes"] == TrainOptions().refine_shape_modes
     # The pose change each shape mode brings was learnt (learn.shape_pose) and stored.
     lp = model.appearance.shape_pose
     assert lp is not None and lp.shape == (model.appearance.Ks, 4) and np.isfinite(lp).all()

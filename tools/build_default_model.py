@@ -28,9 +28,9 @@ MAX_BYTES = 10_000_000
 
 
 def build(out: Path, *, styles: tuple[str, ...] = STYLES, passage: str = "alice",
-          actor: str | None = None) -> dict:
+          actor: str | None = None, options: TrainOptions | None = None) -> dict:
     """Render one take per style (of ``actor``, default the astronaut) and train ``out`` from
-    them; returns the manifest."""
+    them (with ``options``, default the trainer's); returns the manifest."""
     with tempfile.TemporaryDirectory(prefix="espace-default-") as tmp:
         takes = []
         for i, style in enumerate(styles):
@@ -38,7 +38,7 @@ def build(out: Path, *, styles: tuple[str, ...] = STYLES, passage: str = "alice"
             print(f"rendering {actor or 'astronaut'} {style} …", file=sys.stderr)
             render_clip(path, style=style, passage=passage, seed=SEED + i, actor=actor)
             takes.append(Take(style, path))
-        manifest = train(takes, out, options=TrainOptions(basis_dtype="float16"),
+        manifest = train(takes, out, options=options or TrainOptions(basis_dtype="float16"),
                          progress=lambda m: print(m, file=sys.stderr))
     size = sum(f.stat().st_size for f in out.iterdir())
     if size > MAX_BYTES:

@@ -1,8 +1,9 @@
 """Build the shipped donor bank ``models/donors`` (``espace-live train --styles-from bank``).
 
-One donor per synthetic actor of docs/synth.md, each trained with the trainer's defaults on one
-take per style of the ``alice`` passage, rendered with fixed seeds (so running this again gives
-the same bank). The astronaut's donor is the shipped ``models/default`` itself. Averaging
+One donor per synthetic actor of docs/synth.md, each trained as a donor is
+(``train.DONOR_OPTIONS``: the trainer's defaults with the points refined in every shape mode)
+on one take per style of the ``alice`` passage, rendered with the seeds ``models/default`` is
+built with (so running this again gives the same bank). Averaging
 several faces' styles is what keeps one face's quirks (how far its smile goes, whether its head
 moves) from being carried onto a new person. Run from a checkout with the synth extra::
 
@@ -28,22 +29,21 @@ from build_default_model import build as build_model  # noqa: E402
 from espace_live.learn.donors import donor_from_model, save_bank  # noqa: E402
 from espace_live.model import load_model  # noqa: E402
 from espace_live.synth.actors import ACTORS, get_actor  # noqa: E402
+from espace_live.train import DONOR_OPTIONS  # noqa: E402
 
 
 def build(out: Path, *, actors: tuple[str, ...] = tuple(ACTORS)) -> Path:
     donors = []
     with tempfile.TemporaryDirectory(prefix="espace-donors-") as tmp:
         for name in actors:
-            if name == "astronaut":
-                folder = ROOT / "models" / "default"
-            else:
-                folder = Path(tmp) / f"model_{name}"
-                build_model(folder, actor=name)
+            folder = Path(tmp) / f"model_{name}"
+            build_model(folder, actor=name, options=DONOR_OPTIONS)
             donor = donor_from_model(load_model(folder), name=name)
             donors.append(dataclasses.replace(donor, source={
                 "actor": name, "photo": get_actor(name).source, "passage": "alice",
                 "styles": list(STYLES), "seeds": [SEED + i for i in range(len(STYLES))],
-                "trainer": "espace-live train, defaults"}))
+                "trainer": "espace-live train, train.DONOR_OPTIONS (points refined in every "
+                           "shape mode)"}))
     save_bank(donors, out, about={
         "about": "styles of the synthetic actors of docs/synth.md, for a new person from one "
                  "neutral take (espace-live train --styles-from bank)",

@@ -2,14 +2,15 @@
 (DESIGN §1; ``espace-live train --take neutral=… --styles-from …``).
 
 Synthetic: for every actor in turn, a model from its neutral take of ``alice`` alone, with every
-*other* actor's full model (trained as ``bench restyle`` trains them) as donors, restyles the
+*other* actor's full model (on ``bench restyle``'s takes, trained as a donor is:
+``train.DONOR_OPTIONS``) as donors, restyles the
 held-out ``piper`` clips of ``bench restyle`` for every source → target pair. Beside it, the
 same actor's full own-takes model and its oracle (DESIGN §3.5) on the same clips; the share of
 the actor's own frames the neutral-only model restyles, and of every other actor's (the person
 check). Real: W009 (``../shared/realclips/mead-W009``) from its neutral take alone with the
 shipped donor bank (``models/donors``), measured as ``bench realface`` measures W009's own full
 model: the real-face feature ratio per style, W009's other moods kept, every other real person
-refused. ``--quick``: one actor from a short take with the shipped default as donor, two
+refused. ``--quick``: one actor from a short take with the shipped bank's astronaut, two
 styles, 60 frames.
 """
 
@@ -48,20 +49,22 @@ def _actor(actor: str, names: tuple[str, ...], budget: Budget, tmp: Path) -> dic
     from espace_live.bench.bench_restyle import _clip
     from espace_live.bench.stages import run_restyler
     from espace_live.face import mesh
-    from espace_live.learn.donors import donor_from_model
+    from espace_live.learn.donors import donor_from_model, load_donors
     from espace_live.model import load_model
+    from espace_live.resources import model_path
     from espace_live.synth.clip import render_clip
     from espace_live.train import Take, train_from_neutral
 
     quick = budget == "quick"
     if quick:
-        donors = [donor_from_model(load_model(None), name="astronaut (models/default)")]
+        donors = [d for d in load_donors(model_path("donors")) if d.name == "astronaut"]
         take = tmp / f"{actor}_neutral.mp4"
         render_clip(take, style="neutral", text=QUICK_TEXT, seed=100, actor=actor)
         own = oracle = None
     else:
-        donors = [donor_from_model(load_model(trained_on(TRAIN_PASSAGE, STYLES, actor=o).folder),
-                                   name=o) for o in names if o != actor]
+        donors = [donor_from_model(load_model(trained_on(TRAIN_PASSAGE, STYLES, actor=o,
+                                                         donor=True).folder), name=o)
+                  for o in names if o != actor]
         base = trained_on(TRAIN_PASSAGE, STYLES, actor=actor)
         take = base.takes[STYLES.index("neutral")]
         own = load_model(base.folder)

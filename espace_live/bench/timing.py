@@ -102,36 +102,39 @@ _KEEP: list[tempfile.TemporaryDirectory[str]] = []
 
 
 def trained_on(passage: str, styles: tuple[str, ...], *, seed: int = 100,
-               actor: str | None = None, oracle: bool = False) -> TrainedTakes:
+               actor: str | None = None, oracle: bool = False,
+               donor: bool = False) -> TrainedTakes:
     """Render one take of ``passage`` per style (seeds ``seed + i``) and train a model on them.
 
     Cached per process, so the ``train`` and ``restyle`` benchmarks of one run share one
     training (and its time is measured once). The folder lives until the process exits.
     ``actor`` picks the synthetic actor; ``oracle`` trains the same takes on their ground truth
-    (points and alignment: DESIGN §3.5's oracle), reusing the product model's renders.
+    (points and alignment: DESIGN §3.5's oracle), and ``donor`` as a donor of styles is
+    trained (``train.DONOR_OPTIONS``), both reusing the product model's renders.
     """
     from espace_live.synth.actors import DEFAULT_ACTOR
 
-    return _trained_on(passage, styles, seed, actor or DEFAULT_ACTOR, oracle)
+    return _trained_on(passage, styles, seed, actor or DEFAULT_ACTOR, oracle, donor)
 
 
 @functools.lru_cache(maxsize=16)
 def _trained_on(passage: str, styles: tuple[str, ...], seed: int, actor: str,
-                oracle: bool) -> TrainedTakes:
+                oracle: bool, donor: bool) -> TrainedTakes:
     from espace_live.synth.clip import render_clip
-    from espace_live.train import Take, TakeTruth, train
+    from espace_live.train import DONOR_OPTIONS, Take, TakeTruth, train
 
-    if oracle:
+    if oracle or donor:
         base = trained_on(passage, styles, seed=seed, actor=actor)
         takes = [Take(s, p) for s, p in zip(styles, base.takes, strict=True)]
         truth = []
-        for t in takes:
+        for t in takes if oracle else ():
             with np.load(t.path.with_suffix(".npz")) as z:
                 truth.append(TakeTruth(mesh.subset(z["landmarks"]).astype(np.float32),
                                        z["content_time"].astype(np.float64)))
-        folder = base.folder.with_name("oracle")
+        folder = base.folder.with_name("oracle" if oracle else "donor")
         t0 = time.perf_counter()
-        result = train(takes, folder, truth=truth)
+        result = (train(takes, folder, truth=truth) if oracle
+                  else train(takes, folder, options=DONOR_OPTIONS))
         return TrainedTakes(folder, base.takes, styles, time.perf_counter() - t0, result)
     tmp = scratch_dir()
     _KEEP.append(tmp)

@@ -207,9 +207,13 @@ def choose_capacity(
                         if a == b:
                             continue
                         dy = ((w[b, rows_sl] - w[a, rows_sl]) @ content).T  # (N, K)
+                        # Both blocks are scored against the whole change, so a truncation
+                        # pays for what its dropped modes lose.
+                        got_s = np.zeros((len(f), bs.shape[2]))
+                        got_s[:, :ks] = dy[:, :ks] / ws
                         got_g = np.zeros((len(f), 3, bg.shape[3]))
                         got_g[:, :, :kg] = (dy[:, ks:kt] / wg).reshape(len(f), 3, kg)
-                        pairs = [(dy[:, :ks] / ws, (bs[b, f] - bs[a, f])[:, :ks]),
+                        pairs = [(got_s, bs[b, f] - bs[a, f]),
                                  (got_g.reshape(len(f), -1), (bg[b, f] - bg[a, f]).reshape(
                                      len(f), -1))]
                         if bp is not None:
