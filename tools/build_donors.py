@@ -1,7 +1,8 @@
 """Build the shipped donor bank ``models/donors`` (``espace-live train --styles-from bank``).
 
 One donor per synthetic actor of docs/synth.md, each trained as a donor is
-(``train.DONOR_OPTIONS``: the trainer's defaults with the points refined in every shape mode)
+(``train.DONOR_OPTIONS``: the trainer's defaults with the points refined in every shape mode
+and 16 shape modes kept)
 on one take per style of the ``alice`` passage, rendered with the seeds ``models/default`` is
 built with (so running this again gives the same bank). Averaging
 several faces' styles is what keeps one face's quirks (how far its smile goes, whether its head
@@ -43,7 +44,7 @@ def build(out: Path, *, actors: tuple[str, ...] = tuple(ACTORS)) -> Path:
                 "actor": name, "photo": get_actor(name).source, "passage": "alice",
                 "styles": list(STYLES), "seeds": [SEED + i for i in range(len(STYLES))],
                 "trainer": "espace-live train, train.DONOR_OPTIONS (points refined in every "
-                           "shape mode)"}))
+                           "shape mode, 16 shape modes kept)"}))
     save_bank(donors, out, about={
         "about": "styles of the synthetic actors of docs/synth.md, for a new person from one "
                  "neutral take (espace-live train --styles-from bank)",
