@@ -371,6 +371,14 @@ def _tracker_for(model: AppearanceModel, texture_modes: int | None = None,
     ), **options)
 
 
+def _fit_modes(opts: TrainOptions) -> tuple[int, int]:
+    """Shape and texture modes of the appearance fit. It keeps every shape mode it may: the
+    refining fit takes its own (``refine_shape_modes``) and the model its validated or given Ks,
+    both truncations of this one."""
+    return (max(opts.shape_modes or 0, opts.max_shape_modes),
+            opts.texture_modes or opts.max_texture_modes)
+
+
 def _refining_model(model: AppearanceModel, opts: TrainOptions) -> AppearanceModel:
     ks = opts.refine_shape_modes
     if ks is None or ks >= model.Ks:
@@ -611,10 +619,7 @@ def train(
             for f in _frames(d.take.path):
                 yield f.image
 
-    # The fit keeps every mode it may: the refining fit takes its own (refine_shape_modes) and
-    # the model its validated or given Ks, both truncations of this one.
-    ks_fit = max(opts.shape_modes or 0, opts.max_shape_modes)
-    kg_fit = opts.texture_modes or opts.max_texture_modes
+    ks_fit, kg_fit = _fit_modes(opts)
     if carried is None:
         fit = fit_appearance_codes(shapes, images(), shape_modes=ks_fit, texture_modes=kg_fit)
     else:
@@ -854,9 +859,9 @@ def train_from_neutral(
         # donors misread the content (docs/method.md, "A new person from one neutral take"),
         # and in every mode, as DONOR_OPTIONS refines a donor's.
         say("refining the take's points")
+        ks_fit, kg_fit = _fit_modes(opts)
         first = fit_appearance_codes(data.points, (f.image for f in _frames(take.path)),
-                                     shape_modes=max(opts.shape_modes or 0, opts.max_shape_modes),
-                                     texture_modes=opts.texture_modes or opts.max_texture_modes)
+                                     shape_modes=ks_fit, texture_modes=kg_fit)
         data.points = refine_points(_refining_model(first.model, DONOR_OPTIONS), [data],
                                     [data.points],
                                     texture_modes=opts.refine_texture_modes)[0]
