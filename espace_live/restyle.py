@@ -48,6 +48,7 @@ from espace_live.media.frames import Frame
 from espace_live.model import Model, load_model
 from espace_live.person import PersonCheck, person_check_for
 from espace_live.prepared import memoised
+from espace_live.recheck import Recheck, Verdict
 from espace_live.samples import Samples
 from espace_live.synthesis import SynthesisMesh, Synthesizer, build_synthesis_mesh
 
@@ -73,7 +74,8 @@ STRANGER_RECHECK = 30
 #: frames (and the eigen-tracker restarts from its points); in between the eigen-tracker follows
 #: the face alone from its previous fit. Measured on a held-out synthetic passage (rabbit, six
 #: pairs): the filter's p50 fell from 6.8 to 4.4 ms and the residual ratio moved from 0.658 to
-#: 0.660 (every 10th frame: 0.662).
+#: 0.660 (every 10th frame: 0.662). While the track holds, that look runs beside the stream
+#: (espace_live.recheck) and its verdict is taken on the next frame.
 CHECK_PERIOD = 5
 #: Each frame's change is the mean of the predictions for it by the two bundles the look-ahead
 #: allows: the one centred on it, and the previous one (whose look-ahead slot it was). Measured
@@ -247,6 +249,10 @@ class Restyler:
         self._history: collections.deque[_Entry] = collections.deque(maxlen=self.bundle)
         self._landmarker: FaceLandmarker | None = None
         self._tracker: EigenTracker | None = None
+        # The periodic look at a tracked face, on its own thread with its own short fit.
+        self._check_tracker: EigenTracker | None = None
+        self._recheck = Recheck(self._judge)
+        self._check_now = False  # the last look asked for the landmarker on this frame
         self._synth: Synthesizer | None = None
         self._synthesis_mesh: SynthesisMesh | None = None
         self._state = "search"
@@ -320,6 +326,7 @@ class Restyler:
             A diagnostic seam: the face's points (x, y image pixels, e.g. ground truth) used
             instead of tracking; the face is taken to be this person, with no fade-in.
         """
+        self._settle()
         self.stats.frames += 1
         if self.control.touched:
             self._take_control()
@@ -364,6 +371,7 @@ class Restyler:
 
     def flush(self) -> list[Frame]:
         """The frames still held for look-ahead (call once, at the end of the stream)."""
+        self._settle()
         out = []
         while self._entries:
             out.append(self._emit())
@@ -399,10 +407,25 @@ class Restyler:
         if self._landmarker is None:
             self._landmarker = FaceLandmarker(tracking=True, max_faces=4)
 
+    def close(self) -> None:
+        """Stop the Restyler's worker threads (the recheck's and the person check's); push
+        nothing after this."""
+        self._recheck.close()
+        if self._person is not None:
+            self._person.close()
+
+    def __enter__(self) -> Restyler:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _ensure_tracker(self) -> None:
         if self._tracker is None:
             self._tracker = EigenTracker(self.model.tracker_model,
                                          start_iterations=JUDGE_ITERATIONS)
+            self._check_tracker = EigenTracker(self.model.tracker_model,
+                                               start_iterations=JUDGE_ITERATIONS)
 
     def _track(self, image: np.ndarray) -> Fit | None:
         """The face to restyle in this frame, or None (no face, a stranger, a lost track)."""
@@ -418,6 +441,7 @@ class Restyler:
         if warm is not None:
             return warm
         self._since_check = 0
+        self._check_now = False
         faces = self._landmarker.process(image)
         if not faces:
             self._lose()
@@ -429,47 +453,95 @@ class Restyler:
         return fit
 
     def _follow_alone(self, image: np.ndarray) -> Fit | None:
-        """The eigen-tracker from its previous fit, between the landmarker's checks; None when
-        this frame needs the landmarker (a check is due, no fit to start from, or the fit looks
-        lost or has left the frame: the landmarker then decides)."""
+        """The eigen-tracker from its previous fit; None when this frame needs the landmarker
+        (no fit to start from, the fit looks lost or has left the frame, or the last look asked
+        for it: the landmarker then decides). When a look is due it starts here, beside the
+        rest of this frame's work (:meth:`_judge`), and :meth:`_settle` takes its verdict."""
         assert self._tracker is not None
         if (self.tracking != "eigen" or self._state != "track" or not self._tracker.started
-                or self._since_check >= CHECK_PERIOD - 1):
+                or self._check_now):
             return None
+        due = self._since_check >= CHECK_PERIOD - 1
+        if due:
+            # Started first, so that it runs beside all of this frame's own work. A causal
+            # Restyler hands the frame back in this push (written in place, or reused by the
+            # caller): the look needs its own copy. With a look-ahead the frame is held until
+            # the next push, which collects the look first.
+            self._recheck.submit(image, self._face_box.copy(), self._lost_at(),
+                                 copy=self.lookahead == 0)
         fit = self._tracker.track(image)
         if (not np.isfinite(fit.residual) or fit.residual > self._lost_at()
                 or not _inside(fit.points, image)):
+            self._recheck.collect()  # the landmarker looks at this frame on this thread now
             return None
-        self._since_check += 1
         self._recent.append(fit.residual)
         self._since_acquire += 1
+        self._since_check = 0 if due else self._since_check + 1
         return fit
+
+    def _judge(self, image: np.ndarray, box: np.ndarray, lost_at: float) -> Verdict:
+        """The landmarker's look at the tracked face (on the recheck thread): the landmarker,
+        the short fit and the person check, which the stream's thread leaves alone until
+        :meth:`_settle`."""
+        assert self._landmarker is not None and self._check_tracker is not None
+        faces = self._landmarker.process(image)
+        if not faces:
+            return Verdict("again")
+        overlap = box_iou(box, np.array([f.box for f in faces]).reshape(-1, 4))
+        face = faces[int(np.argmax(overlap))]
+        if float(overlap.max()) < 0.2 or not _whole(face, image):
+            return Verdict("again")
+        fit = self._measure(image, face, self._check_tracker)
+        if not np.isfinite(fit.residual) or fit.residual > lost_at:
+            return Verdict("again")
+        if self._person is not None and not self._person.still(image, face.landmarks):
+            return Verdict("stranger")
+        return Verdict("keep", fit, np.asarray(face.box, np.float32))
+
+    def _settle(self) -> None:
+        """Take the verdict of the look started on the previous frame (before anything else
+        of this push touches the landmarker, the person check or the tracker)."""
+        verdict = self._recheck.collect()
+        if verdict is None:
+            return
+        if verdict.kind == "keep":
+            assert (self._tracker is not None and verdict.fit is not None
+                    and verdict.box is not None)
+            self._tracker.resume(verdict.fit)
+            self._face_box = verdict.box
+            self._recent.append(verdict.fit.residual)
+        elif verdict.kind == "stranger":
+            self._refuse()
+        else:
+            self._check_now = True
 
     def _lost_at(self) -> float:
         # Against the track's recent level, but never below the person's own level in training:
         # a track acquired on a half-visible face must not make its clear frames look lost.
         return LOST_FACTOR * max(float(np.median(self._recent)), self._typical_residual)
 
-    def _measure(self, image: np.ndarray, face: Face) -> Fit:
+    def _measure(self, image: np.ndarray, face: Face, tracker: EigenTracker | None = None) -> Fit:
         """The short fit from the landmarker's points (its residual judges the face); with
-        ``tracking="landmarks"`` the face keeps the landmarker's points."""
-        assert self._tracker is not None
+        ``tracking="landmarks"`` the face keeps the landmarker's points. ``tracker``: the one
+        to fit with (default the stream's)."""
+        tracker = tracker or self._tracker
+        assert tracker is not None
         if not self._judge_fitted:
             # A model calibrated at the landmarker's own points (residual_measure
             # "tracker_residual", trainers before the fitted training points): judge there.
-            at = self._tracker.measure(image, face.landmarks)
+            at = tracker.measure(image, face.landmarks)
             if self.tracking == "landmarks":
                 return at
-            fit = self._tracker.start(image, face.landmarks)
+            fit = tracker.start(image, face.landmarks)
             return fit if fit.residual < at.residual else at
-        fit = self._tracker.start(image, face.landmarks)
+        fit = tracker.start(image, face.landmarks)
         if not np.isfinite(fit.residual):
             # The short fit collapsed (face.tracker.MAX_SCALE_CHANGE): the landmarker's points
             # and their own residual stand, and the tracker restarts from them next frame.
-            self._tracker.reset()
-            return self._tracker.measure(image, face.landmarks)
+            tracker.reset()
+            return tracker.measure(image, face.landmarks)
         if self.tracking == "landmarks":
-            at = self._tracker.measure(image, face.landmarks)
+            at = tracker.measure(image, face.landmarks)
             fit = replace(at, residual=fit.residual)
         return fit
 

@@ -587,6 +587,13 @@ class EigenTracker:
         """Forget the previous fit (the next frame needs :meth:`start`)."""
         self._last = None
 
+    def resume(self, fit: Fit) -> None:
+        """Continue from ``fit`` (another tracker's of the same model, on the previous frame)
+        as from this tracker's own: the next :meth:`track` starts at its points."""
+        if fit.points.shape != (self.model.n_points, 2):
+            raise UsageError(f"fit must have ({self.model.n_points}, 2) points")
+        self._last = fit
+
     @property
     def started(self) -> bool:
         """Whether there is a previous fit for :meth:`track` to start from."""
