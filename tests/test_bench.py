@@ -108,3 +108,32 @@ def test_loop_source_has_continuous_timestamps(tmp_path: Path) -> None:
     assert [f.index for f in frames] == list(range(12))
     times = np.array([float(f.pts * f.time_base) for f in frames])
     assert np.allclose(np.diff(times), 1 / 30, atol=1e-3)
+
+
+def test_worker_cpu_counts_the_filters_worker_threads_only() -> None:
+    import threading
+    import time
+
+    from espace_live.bench.timing import worker_cpu_s
+
+    go = threading.Event()
+
+    def burn() -> None:
+        t0 = time.thread_time()
+        while time.thread_time() - t0 < 0.05:
+            pass
+        go.wait(5)
+
+    mine = threading.Thread(target=burn, name="espace-recheck-test")
+    other = threading.Thread(target=burn, name="someone-else")
+    mine.start()
+    other.start()
+    try:
+        time.sleep(0.3)
+        got = worker_cpu_s()
+        assert mine.ident in got and other.ident not in got
+        assert got[mine.ident] >= 0.04
+    finally:
+        go.set()
+        mine.join()
+        other.join()

@@ -11,7 +11,8 @@
   prepared-table caches, as after ``pip install``), launch to the first frame out with a source
   that delivers in real time from launch, and a four-second 1280×720 clip as whole commands;
 - the filter's time per frame for the same face in a 640×480 and a 1920×1080 frame, and its
-  thread's CPU share of one core with a 30 fps live source at 1280×720.
+  CPU share of one core (its stream thread and its worker threads) with a 30 fps live source
+  at 1280×720.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from espace_live.bench.registry import Budget, register
-from espace_live.bench.timing import TimedStage, scratch_dir, time_run
+from espace_live.bench.timing import TimedStage, scratch_dir, time_run, worker_cpu_s
 
 SIZES: dict[str, tuple[tuple[int, int], ...]] = {
     "quick": ((640, 480),),
@@ -253,8 +254,10 @@ def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
     from espace_live.media.sink import AvSink, default_encoder
     from espace_live.media.source import open_source
 
-    stage = TimedStage(_restyler())
+    restyler = _restyler()
+    stage = TimedStage(restyler)
     stage.prepare()
+    before = worker_cpu_s()
     with open_source(str(clip)) as inner:
         src = PacedSource(inner)
         fps = float(src.video.fps or 30.0)
@@ -263,9 +266,14 @@ def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
         t0 = time.perf_counter()
         stats = pipeline.run(src, sink, stage=stage, drop="oldest")
         wall = time.perf_counter() - t0
-    cpu = [r[2] for r in stage.rows]
+    # The worker threads' CPU (the landmarker's periodic look, the identity recheck) is read
+    # before the Restyler closes them.
+    workers = sum(v - before.get(k, 0.0) for k, v in worker_cpu_s().items())
+    restyler.close()
+    cpu = float(np.sum([r[2] for r in stage.rows]))
     return {**stage.cpu_ms(), "fps": fps, "frames": stats.frames_out, "dropped": stats.dropped,
-            "share": float(np.sum(cpu) / wall), "size": f"{src.video.width}x{src.video.height}"}
+            "share": (cpu + workers) / wall, "stream_share": cpu / wall,
+            "worker_share": workers / wall, "size": f"{src.video.width}x{src.video.height}"}
 
 
 def _latency_label(key: str) -> str:
@@ -365,10 +373,13 @@ def _render(result: dict[str, Any]) -> str:
     if cpu:
         lines += [
             "",
-            f"The filter thread's CPU with a {cpu['fps']:.0f} fps live source at {cpu['size']} "
+            f"The filter's CPU with a {cpu['fps']:.0f} fps live source at {cpu['size']} "
             f"(paced at 1×, into the live encoder): **{100 * cpu['share']:.1f} % of one core** "
-            f"(target ≤ 25 %); per frame p50 {cpu['cpu_p50_ms']:.2f} ms, p99 "
-            f"{cpu['cpu_p99_ms']:.2f} ms; {cpu['dropped']} dropped.",
+            f"(target ≤ 25 %): the stream's thread "
+            f"{100 * cpu.get('stream_share', cpu['share']):.1f} %"
+            f" (per frame p50 {cpu['cpu_p50_ms']:.2f} ms, p99 {cpu['cpu_p99_ms']:.2f} ms) and its "
+            f"worker threads (the landmarker's periodic look, the identity recheck) "
+            f"{100 * cpu.get('worker_share', 0.0):.1f} %; {cpu['dropped']} dropped.",
         ]
     return "\n".join(lines)
 

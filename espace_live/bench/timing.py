@@ -71,6 +71,27 @@ class TimedStage:
         return out
 
 
+#: Name prefixes of the threads a Restyler works in beside the stream's (espace_live.recheck,
+#: espace_live.person): their CPU is the filter's too.
+WORKER_THREADS = ("espace-recheck", "espace-identity")
+
+
+def worker_cpu_s(prefixes: tuple[str, ...] = WORKER_THREADS) -> dict[int, float]:
+    """CPU seconds so far of each live thread whose name starts with one of ``prefixes``, by
+    thread id (Linux: the thread's own CPU clock; elsewhere empty)."""
+    import threading
+
+    out = {}
+    for t in threading.enumerate():
+        if t.ident is None or not t.name.startswith(prefixes):
+            continue
+        try:
+            out[t.ident] = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+        except (AttributeError, OSError):
+            continue
+    return out
+
+
 def median_of(runs: int, fn: Callable[[], float]) -> dict[str, float]:
     """Call ``fn`` ``runs`` times; return its median, min and max."""
     values = [fn() for _ in range(runs)]
