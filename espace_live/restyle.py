@@ -66,6 +66,13 @@ FADE_FRAMES = 5
 #: shipped model), 3.9 median, 8.3 p99 and 8.5 at most while the face is clear, 12–17 while a
 #: hand covers the mouth.
 LOST_FACTOR = 2.5
+#: The same for a model from one neutral take (manifest ``training.residual_judges_person``
+#: false): it has seen one look of its person, and their other moods fit it worse for seconds
+#: at a time. Measured on two tuning actors' one-take models (piper, their own happy and angry
+#: clips): those moods rose to at most 3.9× the track's median (at 2.5, hopper's angry clip lost
+#: 60 of 149 frames to cuts, canon's 23); a hand over the mouth rose to 6.3–7.8× (hopper) and
+#: 12–27× (canon). This sits between the two.
+ONE_LOOK_LOST_FACTOR = 5.0
 #: Frames of recent residuals the lost-track test compares with.
 RESIDUAL_HISTORY = 30
 #: While the face in view is a stranger, the detector looks again every this many frames.
@@ -267,8 +274,9 @@ class Restyler:
         # its appearance model worse than its threshold (W009's real moods 4.7–7.8 × the take's
         # median residual against a threshold of 6 ×), so there the identity alone tells who it
         # is, and the residual only tells a lost track (docs/method.md).
-        self._residual_judges = (self._person is None
-                                 or bool(training.get("residual_judges_person", True)))
+        one_look = not bool(training.get("residual_judges_person", True))
+        self._residual_judges = self._person is None or not one_look
+        self._lost_factor = ONE_LOOK_LOST_FACTOR if one_look else LOST_FACTOR
         self._since_acquire = 0
         self._since_check = 0
         self._warned = False
@@ -518,7 +526,7 @@ class Restyler:
     def _lost_at(self) -> float:
         # Against the track's recent level, but never below the person's own level in training:
         # a track acquired on a half-visible face must not make its clear frames look lost.
-        return LOST_FACTOR * max(float(np.median(self._recent)), self._typical_residual)
+        return self._lost_factor * max(float(np.median(self._recent)), self._typical_residual)
 
     def _measure(self, image: np.ndarray, face: Face, tracker: EigenTracker | None = None) -> Fit:
         """The short fit from the landmarker's points (its residual judges the face); with

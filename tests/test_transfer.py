@@ -133,6 +133,32 @@ def test_the_carried_style_moves_an_unseen_clip_towards_the_truth(
     assert ratio < 0.97, ratio
 
 
+def test_a_neutral_only_model_keeps_its_persons_other_moods_and_cuts_a_hand(
+        neutral_model: tuple[Path, Any], tmp_path: Path) -> None:
+    """The person's angry face fits a one-take model worse for seconds at a time: it is still
+    their face (restyled), while a hand over the mouth is still a lost track (cut)."""
+    pytest.importorskip("espeakng_loader")
+    from espace_live.synth.clip import render_clip
+
+    model = load_model(neutral_model[0])
+    render_clip(tmp_path / "angry.mp4", style="angry", passage="piper", seed=61, actor="hopper")
+    images = list(decode_frames(tmp_path / "angry.mp4"))[:150]
+    r = Restyler(model, style="neutral", source_style="angry", warn=lambda _m: None)
+    frames = [Frame(im, i, None, i) for i, im in enumerate(images)]
+    out = [o for f in frames for o in r.push(f)] + r.flush()
+    changed = np.array([o is not f for o, f in zip(out, frames, strict=True)])
+    assert changed.mean() >= 0.97, changed.mean()
+
+    render_clip(tmp_path / "hand.mp4", style="neutral", passage="piper", seed=77,
+                scenario="occlude", actor="hopper")
+    images = list(decode_frames(tmp_path / "hand.mp4"))
+    visible = np.load(tmp_path / "hand.npz")["visible"]
+    _, changed = _to_happy(model, images)
+    first = int(np.flatnonzero(~visible)[0])
+    # Cut within a few frames of the hand coming in, and for the next stretch of it.
+    assert not changed[first + 3 : first + 25].any(), np.flatnonzero(changed & ~visible)
+
+
 def test_a_neutral_only_model_refuses_another_face(neutral_model: tuple[Path, Any],
                                                    tmp_path: Path) -> None:
     pytest.importorskip("espeakng_loader")

@@ -65,21 +65,26 @@ def restyle_frames(model: Any, frames: list[np.ndarray], **options: Any) -> dict
 
     r = Restyler(model, warn=lambda _m: None, **options)
     out: list[Frame] = []
-    push_s, restart_s, points = [], [], []
+    push_s, restart_s, points, tracking_s = [], [], [], []
     n = len(model.appearance.subset)
     for i, img in enumerate(frames):
         restarts = r.stats.restarts
+        was_tracking = r._state == "track"
         t0 = time.perf_counter()
         out += r.push(Frame(img, i, None, i))
         dt = time.perf_counter() - t0
         push_s.append(dt)
+        if was_tracking and r._state == "track":
+            tracking_s.append(dt)
         if r.stats.restarts > restarts and i > 0:
             restart_s.append(dt)
         fit = r.last_fit
         points.append(fit.points if fit is not None else np.full((n, 2), np.nan, np.float32))
     out += r.flush()
+    r.close()
     return {"outputs": [f.image for f in out], "restyler": r, "push_s": push_s,
-            "restart_s": restart_s, "points": np.asarray(points, np.float64)}
+            "tracking_s": tracking_s, "restart_s": restart_s,
+            "points": np.asarray(points, np.float64)}
 
 
 def _clip(path: Path, *, passage: str, style: str, seed: int, others: list[str],
@@ -205,9 +210,13 @@ def _render(result: dict[str, Any]) -> str:
         f"{tr['eigen_iod_pct'] / tr['landmarker_iod_pct']:.2f}). After `leave-return` the face "
         f"is tracked {result['reacquire_frames']:.0f} frames after it is back in view.",
         "",
-        "Filter time per frame at 640×480 (one `push`: track, restyle, synthesis, composite): "
-        f"p50 {sp['filter_ms_p50']:.2f} ms, p99 {sp['filter_ms_p99']:.2f} ms; restart frames "
-        f"at most {sp['restart_ms_max']:.1f} ms ({sp['restarts']} restarts).",
+        "Filter time per frame at 640×480 (one `push`: track, restyle, synthesis, composite, "
+        "pushed back to back): while the face is tracked "
+        f"p50 {sp.get('tracking_ms_p50', float('nan')):.2f} ms, "
+        f"p99 {sp.get('tracking_ms_p99', float('nan')):.2f} ms; over every push, the first "
+        "frames of each clip (the landmarker finds the face and the person check verifies it) "
+        f"included, p50 {sp['filter_ms_p50']:.2f} ms, p99 {sp['filter_ms_p99']:.2f} ms; restart "
+        f"frames at most {sp['restart_ms_max']:.1f} ms ({sp['restarts']} restarts).",
     ]
     return "\n".join(lines)
 
@@ -274,6 +283,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
                         acc["auto_total"] += len(decisions)
                     if variant == "given":
                         acc["filter_s"] += run["push_s"]
+                        acc["tracking_s"] += run["tracking_s"]
                         acc["restart_s"] += run["restart_s"]
                         key = "background_posture" if moves_head else "background"
                         acc[key] = max(acc[key], quality.background_change(outs, inputs, masks))
@@ -322,7 +332,7 @@ def bench_restyle(budget: Budget) -> dict[str, Any]:
     acc: dict[str, Any] = {
         "sync": {m: [] for m in MEASURED}, "tracking": {"eigen": [], "landmarker": []},
         "background": 0, "background_posture": 0, "auto_hits": 0, "auto_total": 0,
-        "filter_s": [], "restart_s": [],
+        "filter_s": [], "tracking_s": [], "restart_s": [],
     }
     actors: dict[str, dict[str, Any]] = {}
     with scratch_dir() as name:
@@ -341,6 +351,7 @@ def bench_restyle(budget: Budget) -> dict[str, Any]:
     measured = {m: {k: _mean(rows, k) for k in ("corr", "pbm", "landmark_error", "jitter")}
                 for m, rows in acc["sync"].items()}
     ft = np.asarray(acc["filter_s"]) * 1000
+    tt = np.asarray(acc["tracking_s"] or [np.nan]) * 1000
     rs = acc["restart_s"]
     return {
         "model": ("models/default" if budget == "quick" else
@@ -366,6 +377,8 @@ def bench_restyle(budget: Budget) -> dict[str, Any]:
         "speed": {
             "filter_ms_p50": float(np.percentile(ft, 50)),
             "filter_ms_p99": float(np.percentile(ft, 99)),
+            "tracking_ms_p50": float(np.percentile(tt, 50)),
+            "tracking_ms_p99": float(np.percentile(tt, 99)),
             "restart_ms_max": float(max(rs) * 1000) if rs else float("nan"),
             "restarts": len(rs),
         },
