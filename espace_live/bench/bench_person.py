@@ -9,8 +9,9 @@
   plain and under ±40 % exposure and a warmer and a cooler light (``--quick``: plain and −40 %),
   and but for ``--quick`` with the head rolled and turned by 30° (:func:`rolled`,
   :func:`turned`), in the ``small`` scenario and compressed at CRF 35;
-- cost: the check's own time on the filter's thread per frame (p50, p99 over every frame of
-  the own-person runs; the background rechecks run in a worker thread and are not in it), one
+- cost: the check's own time per frame (p50, p99 over every frame of the own-person runs; while
+  tracking it runs in the periodic look beside the filter's thread, ``espace_live.recheck``;
+  the background rechecks run in a worker thread of their own and are not in it), one
   embedding (p50, p99), and the filter's time per frame (``Restyler.push``) with the check and
   with it switched off, the runs interleaved (p50, p99).
 """
@@ -134,7 +135,8 @@ def _render(r: dict[str, Any]) -> str:
     c, w, o, e = (r["check_ms"], r["filter_ms_with_check"], r["filter_ms_without_check"],
                   r["embedding_ms"])
     lines += [
-        f"| the check on the filter's thread per frame, p50 / p99 / mean | {c['p50']:.2f} / "
+        f"| the check's own time per frame (while tracking, in the periodic look beside the "
+        f"filter's thread), p50 / p99 / mean | {c['p50']:.2f} / "
         f"{c['p99']:.2f} / {r['check_ms_mean']:.2f} ms | |",
         f"| embeddings per frame | {r['embeddings_per_frame']:.4f} | |",
         f"| one embedding, p50 / p99 | {e['p50']:.1f} / {e['p99']:.1f} ms | |",
