@@ -123,5 +123,8 @@ def test_seams_do_not_show(tmp_path: Path) -> None:
     assert elsewhere > 0, report
     # Each segment's tracker starts afresh 1 s early, so after the first seam the runs differ a
     # little everywhere and a little more at the joins. Measured 1.53× once the change was no
-    # longer smoothed over time (2026-12-17; a visible seam is several times elsewhere).
-    assert at_seams <= 1.6 * elsewhere, report
+    # longer smoothed over time (2026-12-17; a visible seam is several times elsewhere). Since
+    # the landmarker's look runs beside the stream (espace_live.recheck) the runs agree far more
+    # closely: 0.017 grey levels at the seams and 0.009 elsewhere, against 0.35 and 0.37 with the
+    # look on the stream's thread; a mean of 0.05 (a twentieth of one grey level) is no seam.
+    assert at_seams <= max(1.6 * elsewhere, 0.05), report

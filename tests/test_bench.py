@@ -117,19 +117,21 @@ def test_worker_cpu_counts_the_filters_worker_threads_only() -> None:
     from espace_live.bench.timing import worker_cpu_s
 
     go = threading.Event()
+    burnt = [threading.Event(), threading.Event()]
 
-    def burn() -> None:
+    def burn(done: threading.Event) -> None:
         t0 = time.thread_time()
         while time.thread_time() - t0 < 0.05:
             pass
-        go.wait(5)
+        done.set()  # its own CPU clock has passed 0.05 s, however loaded the machine is
+        go.wait(30)
 
-    mine = threading.Thread(target=burn, name="espace-recheck-test")
-    other = threading.Thread(target=burn, name="someone-else")
+    mine = threading.Thread(target=burn, args=(burnt[0],), name="espace-recheck-test")
+    other = threading.Thread(target=burn, args=(burnt[1],), name="someone-else")
     mine.start()
     other.start()
     try:
-        time.sleep(0.3)
+        assert all(e.wait(30) for e in burnt)
         got = worker_cpu_s()
         assert mine.ident in got and other.ident not in got
         assert got[mine.ident] >= 0.04
