@@ -91,9 +91,7 @@ class Recheck:
 
     def close(self) -> None:
         """Wait for a pending look (dropping its verdict) and stop the worker."""
-        job, self._job = self._job, None
-        if job is not None:
-            concurrent.futures.wait([job])
-        if self._pool is not None:
+        self._job = None
+        if self._pool is not None:  # its shutdown waits for the pending look
             self._pool.shutdown(wait=True)
             self._pool = None

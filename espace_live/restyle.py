@@ -75,6 +75,8 @@ LOST_FACTOR = 2.5
 ONE_LOOK_LOST_FACTOR = 5.0
 #: Frames of recent residuals the lost-track test compares with.
 RESIDUAL_HISTORY = 30
+#: A landmarker face is the tracked one when its box overlaps the track's by at least this (IoU).
+SAME_FACE_IOU = 0.2
 #: While the face in view is a stranger, the detector looks again every this many frames.
 STRANGER_RECHECK = 30
 #: With ``tracking="eigen"``, the generic landmarker checks the tracked face every this many
@@ -470,15 +472,16 @@ class Restyler:
                 or self._check_now):
             return None
         due = self._since_check >= CHECK_PERIOD - 1
+        lost_at = self._lost_at()
         if due:
             # Started first, so that it runs beside all of this frame's own work. A causal
             # Restyler hands the frame back in this push (written in place, or reused by the
             # caller): the look needs its own copy. With a look-ahead the frame is held until
             # the next push, which collects the look first.
-            self._recheck.submit(image, self._face_box.copy(), self._lost_at(),
+            self._recheck.submit(image, self._face_box.copy(), lost_at,
                                  copy=self.lookahead == 0)
         fit = self._tracker.track(image)
-        if (not np.isfinite(fit.residual) or fit.residual > self._lost_at()
+        if (not np.isfinite(fit.residual) or fit.residual > lost_at
                 or not _inside(fit.points, image)):
             self._recheck.collect()  # the landmarker looks at this frame on this thread now
             return None
@@ -495,9 +498,8 @@ class Restyler:
         faces = self._landmarker.process(image)
         if not faces:
             return Verdict("again")
-        overlap = box_iou(box, np.array([f.box for f in faces]).reshape(-1, 4))
-        face = faces[int(np.argmax(overlap))]
-        if float(overlap.max()) < 0.2 or not _whole(face, image):
+        face, overlap = _nearest(box, faces)
+        if overlap < SAME_FACE_IOU or not _whole(face, image):
             return Verdict("again")
         fit = self._measure(image, face, self._check_tracker)
         if not np.isfinite(fit.residual) or fit.residual > lost_at:
@@ -581,10 +583,8 @@ class Restyler:
 
     def _follow(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """The tracked face in this frame: the one nearest where it was; lost if it fits badly."""
-        boxes = np.array([f.box for f in faces]).reshape(-1, 4)
-        overlap = box_iou(self._face_box, boxes)
-        face = faces[int(np.argmax(overlap))]
-        if float(overlap.max()) < 0.2:
+        face, overlap = _nearest(self._face_box, faces)
+        if overlap < SAME_FACE_IOU:
             self._lose()
             return self._acquire(image, faces)
         self._face_box = face.box
@@ -758,6 +758,13 @@ class Restyler:
                                     head=head, out=image if self.inplace else None,
                                     target=self.target)
         return out
+
+
+def _nearest(box: np.ndarray, faces: list[Face]) -> tuple[Face, float]:
+    """The face whose box overlaps ``box`` (x0, y0, x1, y1) most, and that overlap (IoU)."""
+    overlap = box_iou(box, np.array([f.box for f in faces]).reshape(-1, 4))
+    i = int(np.argmax(overlap))
+    return faces[i], float(overlap[i])
 
 
 def _whole(face: Face, image: np.ndarray) -> bool:
