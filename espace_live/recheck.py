@@ -7,10 +7,11 @@ and the person's signature 0.5 ms, so on the stream's thread every fifth push to
 against 7.6 ms for the others, and those pushes were the filter's p99.
 
 Here that look runs on a thread of its own while the stream's thread tracks, restyles and
-writes the same frame; its verdict is taken at the start of the very next push (waiting for it
-if need be), never later, so the output does not depend on how the threads were scheduled.
-What it changes: the checked frame itself is restyled from the eigen-tracker's fit (as the
-four frames before it were), and the re-anchored fit takes over from the frame after it.
+writes the same frame and the next; its verdict is taken at the start of the push
+``restyle.VERDICT_LAG`` (2) frames after it (waiting for it if need be), never later, so the
+output does not depend on how the threads were scheduled. What it changes: the checked frame
+and the one after it are restyled from the eigen-tracker's own fits (as the frames before them
+were), and the re-anchored fit takes over from the frame after those.
 """
 
 from __future__ import annotations

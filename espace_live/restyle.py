@@ -84,8 +84,15 @@ STRANGER_RECHECK = 30
 #: the face alone from its previous fit. Measured on a held-out synthetic passage (rabbit, six
 #: pairs): the filter's p50 fell from 6.8 to 4.4 ms and the residual ratio moved from 0.658 to
 #: 0.660 (every 10th frame: 0.662). While the track holds, that look runs beside the stream
-#: (espace_live.recheck) and its verdict is taken on the next frame.
+#: (espace_live.recheck) and its verdict is taken VERDICT_LAG frames later.
 CHECK_PERIOD = 5
+#: The look started on a check frame is taken this many pushes later. With one, pushes back to
+#: back (a file, a batch) waited for the look on the frame after every check (the look takes
+#: longer than a push); with two it has two pushes' time. Measured at 640×480 with the shipped
+#: model, six alternating runs: push p50 7.72 → 6.10 ms, p99 13.14 → 10.38 ms; the residual ratio
+#: on six piper pairs: hopper 0.3378 both, canon 0.4984 → 0.4938. The stream's tracker then
+#: continues from the look's fit of two frames before, which it follows as it follows any motion.
+VERDICT_LAG = 2
 #: Each frame's change is the mean of the predictions for it by the two bundles the look-ahead
 #: allows: the one centred on it, and the previous one (whose look-ahead slot it was). Measured
 #: on the held-out rabbit passage (six pairs): the jitter ratio fell from 1.40 to 1.20 and the
@@ -262,6 +269,8 @@ class Restyler:
         self._check_tracker: EigenTracker | None = None
         self._recheck = Recheck(self._judge)
         self._check_now = False  # the last look asked for the landmarker on this frame
+        self._look_age = 0  # pushes begun since the pending look was submitted
+        self._ticks_owed = 0  # the person check's frames that passed while a look was pending
         self._synth: Synthesizer | None = None
         self._synthesis_mesh: SynthesisMesh | None = None
         self._state = "search"
@@ -343,7 +352,10 @@ class Restyler:
         if self._identity:
             return [frame]
         if self._person is not None:
-            self._person.tick()
+            if self._recheck.pending:
+                self._ticks_owed += 1  # the look may be reading the check's clock
+            else:
+                self._person.tick()
         t0 = time.perf_counter()
         if points is None:
             fit = self._track(frame.image)
@@ -381,7 +393,7 @@ class Restyler:
 
     def flush(self) -> list[Frame]:
         """The frames still held for look-ahead (call once, at the end of the stream)."""
-        self._settle()
+        self._settle(now=True)
         out = []
         while self._entries:
             out.append(self._emit())
@@ -474,16 +486,17 @@ class Restyler:
         due = self._since_check >= CHECK_PERIOD - 1
         lost_at = self._lost_at()
         if due:
-            # Started first, so that it runs beside all of this frame's own work. A causal
-            # Restyler hands the frame back in this push (written in place, or reused by the
-            # caller): the look needs its own copy. With a look-ahead the frame is held until
-            # the next push, which collects the look first.
+            # Started first, so that it runs beside all of this frame's own work. A Restyler
+            # whose look-ahead is shorter than the verdict's lag hands the frame back before the
+            # look is collected (written in place, or reused by the caller): the look needs its
+            # own copy. With a longer one the frame is still held when the look is collected.
             self._recheck.submit(image, self._face_box.copy(), lost_at,
-                                 copy=self.lookahead == 0)
+                                 copy=self.lookahead < VERDICT_LAG)
+            self._look_age = 0
         fit = self._tracker.track(image)
         if (not np.isfinite(fit.residual) or fit.residual > lost_at
                 or not _inside(fit.points, image)):
-            self._recheck.collect()  # the landmarker looks at this frame on this thread now
+            self._collect()  # the landmarker looks at this frame on this thread now
             return None
         self._recent.append(fit.residual)
         self._since_acquire += 1
@@ -508,10 +521,15 @@ class Restyler:
             return Verdict("stranger")
         return Verdict("keep", fit, np.asarray(face.box, np.float32))
 
-    def _settle(self) -> None:
+    def _settle(self, *, now: bool = False) -> None:
         """Take the verdict of the look started on the previous frame (before anything else
         of this push touches the landmarker, the person check or the tracker)."""
-        verdict = self._recheck.collect()
+        if not self._recheck.pending:
+            return
+        self._look_age += 1
+        if self._look_age < VERDICT_LAG and not now:
+            return
+        verdict = self._collect()
         if verdict is None:
             return
         if verdict.kind == "keep":
@@ -524,6 +542,16 @@ class Restyler:
             self._refuse()
         else:
             self._check_now = True
+
+    def _collect(self) -> Verdict | None:
+        """The pending look's verdict (waiting for it); the person check's clock then catches
+        up with the frames pushed meanwhile."""
+        verdict = self._recheck.collect()
+        if self._person is not None:
+            for _ in range(self._ticks_owed):
+                self._person.tick()
+        self._ticks_owed = 0
+        return verdict
 
     def _lost_at(self) -> float:
         # Against the track's recent level, but never below the person's own level in training:

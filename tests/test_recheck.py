@@ -14,7 +14,7 @@ import pytest
 from espace_live.media.frames import Frame
 from espace_live.model import load_model
 from espace_live.recheck import Recheck, Verdict
-from espace_live.restyle import CHECK_PERIOD, Restyler
+from espace_live.restyle import CHECK_PERIOD, VERDICT_LAG, Restyler
 from espace_live.synth.measure import decode_frames
 
 
@@ -105,10 +105,14 @@ def _images(r: Restyler, frames: list[Frame]) -> list[np.ndarray]:
     return [f.image for f in out]
 
 
-@pytest.mark.parametrize("lookahead", [0, 1])
+# Look-ahead 0 and 1 hand the checked frame back before its verdict (the look reads a copy);
+# look-ahead 2 still holds it.
+@pytest.mark.parametrize("lookahead", [0, 1, 2])
 def test_the_looks_run_beside_the_stream_and_do_not_change_its_output(
         model: Any, frames: list[Frame], lookahead: int) -> None:
     r, threads = _restyler(model, lookahead)
+    # With the person check on: its clock must not depend on when the look reads it.
+    assert r._person is not None
     fast = _images(r, frames)
     assert r.stats.restyled >= len(frames) - 15
     beside = [t for t in threads if t.startswith("espace-recheck")]
@@ -133,6 +137,10 @@ def test_a_stranger_verdict_leaves_the_next_frame_alone(model: Any, frames: list
         i += 1
         if r._recheck.pending:
             break
+    for _ in range(VERDICT_LAG - 1):  # the verdict lands VERDICT_LAG pushes after its frame
+        r.push(frames[i])
+        i += 1
+        assert r._state == "track" and r._recheck.pending
     nxt = frames[i]
     got = r.push(nxt)
     assert r._state == "stranger" and r.stats.stranger
@@ -152,6 +160,9 @@ def test_an_again_verdict_sends_the_next_frame_to_the_landmarker(
         i += 1
         if r._recheck.pending:
             break
+    for _ in range(VERDICT_LAG - 1):
+        r.push(frames[i])
+        i += 1
     threads.clear()
     r.push(frames[i])
     assert threads == [threading.main_thread().name]  # this frame's look, on the stream's thread
