@@ -56,6 +56,11 @@ def test_the_quick_bench_writes_every_section_its_json_plots_and_the_headline(
     pipe = results["pipeline"]["result"]
     assert pipe["sizes"]["640x480"]["file_pass_fps"] > 0 and pipe["startup"]["peak_rss_mib"] > 50
     assert (docs / "bench" / "pipeline_stages.png").stat().st_size > 1000
+    restyle = results["restyle"]["result"]
+    # The mouth-sync ceiling: the truth's own frames through the same landmarker.
+    ceiling = restyle["measured"]["truth"]
+    assert 0.5 < ceiling["corr"] <= 1 and ceiling["pbm"] == 1.0
+    assert "the landmarker's ceiling" in text and "Inner-lip correlation per actor" in text
     real = results["realface"]["result"]
     if real.get("folder") != "absent":  # ../shared/realclips beside the checkout
         happy = real["per_style"]["happy"]

@@ -48,7 +48,9 @@ FRAMES: dict[str, int | None] = {"quick": 60, "full": 150, "long": None}
 #: measurement (two pairs), not a figure to quote.
 PAIR_STYLES: dict[str, int | None] = {"quick": 2, "full": None, "long": None}
 VARIANTS = ("given", "auto", "constant", "absolute")
-MEASURED = ("given", "auto", "input")  # output landmarks, mouth sync, jitter
+# Output landmarks, mouth sync, jitter; "truth" is the truth's own frames measured the same way
+# (the landmarker on them against their ground truth): the ceiling of those figures.
+MEASURED = ("given", "auto", "input", "truth")
 
 
 def restyle_frames(model: Any, frames: list[np.ndarray], **options: Any) -> dict[str, Any]:
@@ -192,10 +194,16 @@ def _render(result: dict[str, Any]) -> str:
               "| frames | inner-lip correlation with the truth | p/b/m closures kept | "
               "landmark error (IOD) | jitter ratio |", "|---|---|---|---|---|"]
     names = {"given": "restyled, `--from` given", "auto": "restyled, `auto`",
-             "input": "untouched input (identity)"}
+             "input": "untouched input (identity)",
+             "truth": "the truth itself (the landmarker's ceiling)"}
     for m, row in result["measured"].items():
         lines.append(f"| {names[m]} | {row['corr']:.3f} | {100 * row['pbm']:.0f} % | "
                      f"{100 * row['landmark_error']:.2f} % | {row['jitter']:.2f} |")
+    lines += ["", "Inner-lip correlation per actor, restyled (`--from` given) / the truth itself: "
+              + ", ".join(f"{a} {r['inner_lip_corr']['given']:.3f} / "
+                          f"{r['inner_lip_corr']['truth']:.3f}"
+                          for a, r in result["actors"].items()
+                          if "inner_lip_corr" in r) + "."]
     tr, sp = result["tracking"], result["speed"]
     lines += [
         "",
@@ -243,6 +251,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
     frames = FRAMES[budget]
     moves_head = get_actor(actor).posture > 0
     pairs: dict[str, dict[str, float]] = {}
+    lip_corr: dict[str, list[float]] = {m: [] for m in MEASURED}
     stages: list[dict[str, float]] = []
     shifts: list[dict[str, dict[str, float]]] = []
     for passage in PASSAGES[budget]:
@@ -261,7 +270,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
                          for f, a, b in zip(inputs, lm_src, lm_t, strict=True)]
                 truth_det = _detect(truth["frames"], lm_t)
                 row: dict[str, float] = {}
-                dets = {"input": in_det}
+                dets = {"input": in_det, "truth": truth_det}
                 outs_of: dict[str, list[np.ndarray]] = {}
                 for variant in VARIANTS:
                     opts: dict[str, Any] = {"style": target, "source_style": source}
@@ -298,6 +307,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
                         constant_outputs=outs_of["constant"]))
                 for m, det in dets.items():
                     sync = quality.mouth_sync(det, lm_t, side_t)
+                    lip_corr[m].append(sync["corr"])
                     acc["sync"][m].append({
                         "corr": sync["corr"], "pbm": sync["pbm"],
                         "landmark_error": quality.landmark_error(det, lm_t),
@@ -317,6 +327,7 @@ def _actor_run(actor: str, role: str, budget: Budget, tmp: Path,
         "given_over_oracle": mean["given"] / oracle_mean if oracle_mean > 0 else float("nan"),
         "beats_constant_by": 1 - mean["given"] / mean["constant"],
         "stages": stage_mean,
+        "inner_lip_corr": {m: float(np.mean(v)) for m, v in lip_corr.items()},
         "features": {f: {k: float(np.nanmean([s[f][k] for s in shifts]))
                          for k in ("truth", "output", "share")} for f in FEATURES},
     }
