@@ -77,6 +77,11 @@ ONE_LOOK_LOST_FACTOR = 5.0
 RESIDUAL_HISTORY = 30
 #: A landmarker face is the tracked one when its box overlaps the track's by at least this (IoU).
 SAME_FACE_IOU = 0.2
+#: A face found again within this many frames of its track's last clear fit is judged against
+#: that track's level, not taken as the new one: a hand still over the mouth when the landmarker
+#: finds the face again does not become the track's level (it was restyled over until it left).
+#: A face whose look really changed meanwhile (the light, say) is taken after that long.
+REACQUIRE_MEMORY = 60
 #: While the face in view is a stranger, the detector looks again every this many frames.
 STRANGER_RECHECK = 30
 #: With ``tracking="eigen"``, the generic landmarker checks the tracked face every this many
@@ -271,11 +276,13 @@ class Restyler:
         self._check_now = False  # the last look asked for the landmarker on this frame
         self._look_age = 0  # pushes begun since the pending look was submitted
         self._ticks_owed = 0  # the person check's frames that passed while a look was pending
+        self._checked: Fit | None = None  # the stream's own fit of the frame the look is at
         self._synth: Synthesizer | None = None
         self._synthesis_mesh: SynthesisMesh | None = None
         self._state = "search"
         self._verify: list[float] = []
         self._recent: collections.deque[float] = collections.deque(maxlen=RESIDUAL_HISTORY)
+        self._clear_at = -REACQUIRE_MEMORY - 1  # the frame of the track's last clear fit
         training = m.manifest.get("training", {})
         self._typical_residual = float(
             training.get("tracker_residual_median", m.residual_threshold / 6.0)
@@ -498,7 +505,9 @@ class Restyler:
                 or not _inside(fit.points, image)):
             self._collect()  # the landmarker looks at this frame on this thread now
             return None
-        self._recent.append(fit.residual)
+        self._clear(fit.residual)
+        if due:
+            self._checked = fit
         self._since_acquire += 1
         self._since_check = 0 if due else self._since_check + 1
         return fit
@@ -535,9 +544,16 @@ class Restyler:
         if verdict.kind == "keep":
             assert (self._tracker is not None and verdict.fit is not None
                     and verdict.box is not None)
-            self._tracker.resume(verdict.fit)
+            last, checked = self._tracker.last, self._checked
+            if VERDICT_LAG > 1 and last is not None and checked is not None:
+                # The look re-anchors the frame it saw; the tracker has followed the face past
+                # it since, so it keeps that motion and takes the look's correction.
+                moved = last.points + (verdict.fit.points - checked.points)
+                self._tracker.resume(replace(last, points=moved.astype(np.float32)))
+            else:
+                self._tracker.resume(verdict.fit)
             self._face_box = verdict.box
-            self._recent.append(verdict.fit.residual)
+            self._clear(verdict.fit.residual)
         elif verdict.kind == "stranger":
             self._refuse()
         else:
@@ -552,6 +568,11 @@ class Restyler:
                 self._person.tick()
         self._ticks_owed = 0
         return verdict
+
+    def _clear(self, residual: float) -> None:
+        """A fit the track takes: its residual joins the track's level."""
+        self._recent.append(residual)
+        self._clear_at = self.stats.frames
 
     def _lost_at(self) -> float:
         # Against the track's recent level, but never below the person's own level in training:
@@ -586,8 +607,13 @@ class Restyler:
     def _acquire(self, image: np.ndarray, faces: list[Face]) -> Fit | None:
         """A face (re)appeared: take the one the model fits best, and start checking it."""
         faces = [f for f in faces if _whole(f, image)]
+        if faces and self._recent and self.stats.frames - self._clear_at <= REACQUIRE_MEMORY:
+            # Back soon after its track was lost: only as clear as that track was (before the
+            # person check, whose embedding would be spent on every frame of a covered face).
+            lost_at = self._lost_at()
+            faces = [f for f in faces[:3] if self._measure(image, f).residual <= lost_at]
         if not faces:
-            return None  # only faces cut by the frame's edge: wait until one is in view
+            return None  # only faces cut by the frame's edge, or not yet clear: look again
         if self._person is not None:
             faces = self._person.pick(image, faces)  # only this person's faces, best first
             if not faces:
@@ -602,7 +628,7 @@ class Restyler:
         self._state = "verify"
         self._verify = [best.residual]
         self._recent.clear()
-        self._recent.append(best.residual)
+        self._clear(best.residual)
         self._since_acquire = 0
         self._face_box = face.box
         self._estimator.reset()
@@ -626,7 +652,7 @@ class Restyler:
             # (the person was checked already).
             self._cut()
             return None
-        self._recent.append(fit.residual)
+        self._clear(fit.residual)
         if self._person is not None and not self._person.still(image, face.landmarks):
             self._refuse()  # someone else is in the tracked place now
             return None

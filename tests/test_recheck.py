@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -145,6 +146,40 @@ def test_a_stranger_verdict_leaves_the_next_frame_alone(model: Any, frames: list
     got = r.push(nxt)
     assert r._state == "stranger" and r.stats.stranger
     assert got[0] is nxt  # left alone, the very frame that went in
+    r.close()
+
+
+def test_a_keep_verdict_moves_the_track_by_the_looks_correction(
+        model: Any, frames: list[Frame]) -> None:
+    r, _ = _restyler(model, 0)
+    for f in frames[:30]:
+        r.push(f)
+    assert r._state == "track" and r._tracker is not None
+    anchor = r._tracker.last
+    assert anchor is not None
+    # The look found the face 3 px right and 2 px up of where the stream's own fit had it.
+    shift = np.array([3.0, -2.0], np.float32)
+    r._recheck._judge = lambda image, box, lost_at: Verdict(
+        "keep", replace(anchor, points=anchor.points + shift),
+        np.asarray(box, np.float32))
+    i = 30
+    while True:
+        r.push(frames[i])
+        i += 1
+        if r._recheck.pending:
+            break
+    for _ in range(VERDICT_LAG - 1):
+        r.push(frames[i])
+        i += 1
+    checked, last = r._checked, r._tracker.last
+    assert checked is not None and last is not None
+    resumed: list[Any] = []
+    real = r._tracker.resume
+    r._tracker.resume = lambda fit: (resumed.append(fit), real(fit))  # type: ignore[method-assign]
+    r.push(frames[i])
+    # The tracker keeps the motion it followed since the checked frame, corrected by the look.
+    want = last.points + (anchor.points + shift - checked.points)
+    np.testing.assert_allclose(resumed[0].points, want, atol=1e-3)
     r.close()
 
 

@@ -13,7 +13,7 @@ from espace_live.errors import UsageError
 from espace_live.face.mesh import SUBSET
 from espace_live.media.frames import Frame
 from espace_live.model import load_model
-from espace_live.restyle import STRANGER_MESSAGE, Restyler
+from espace_live.restyle import REACQUIRE_MEMORY, STRANGER_MESSAGE, Restyler
 from espace_live.synth.measure import decode_frames
 
 
@@ -175,6 +175,31 @@ def test_the_effect_is_cut_while_the_face_is_hidden_and_fades_back_in(
     for start in rises:
         after = np.flatnonzero(changed[start:])
         assert after.size and after[0] <= 5, (scenario, start, after[:3])
+
+
+def test_a_face_found_again_soon_is_judged_by_its_tracks_level_for_a_while(
+        model: Any, frames: list[Frame]) -> None:
+    r = Restyler(model, style="neutral", source_style="happy", warn=lambda _m: None)
+    for f in frames[:20]:
+        r.push(Frame(f.image.copy(), f.pts, f.time_base, f.index))
+    assert r._state == "track"
+    # The track is lost, and it had been far clearer than this face will fit now (as if a hand
+    # still covered it): it is not taken up again at once ...
+    r._lose()
+    r._recent.clear()
+    r._recent.extend([1e-3] * 30)
+    r._typical_residual = 1e-3
+    lost_at = r.stats.frames
+    taken = None
+    for i in range(REACQUIRE_MEMORY + 10):
+        f = frames[i % len(frames)]
+        r.push(Frame(f.image.copy(), f.pts, f.time_base, f.index))
+        if r._state != "search":
+            taken = r.stats.frames - lost_at
+            break
+    # ... and once that track is long past, the face as it fits now is.
+    assert taken is not None and REACQUIRE_MEMORY < taken <= REACQUIRE_MEMORY + 2, taken
+    r.close()
 
 
 def test_with_two_faces_the_other_person_is_untouched(

@@ -154,9 +154,13 @@ def test_a_neutral_only_model_keeps_its_persons_other_moods_and_cuts_a_hand(
     images = list(decode_frames(tmp_path / "hand.mp4"))
     visible = np.load(tmp_path / "hand.npz")["visible"]
     _, changed = _to_happy(model, images)
-    first = int(np.flatnonzero(~visible)[0])
-    # Cut within a few frames of the hand coming in, and for the next stretch of it.
-    assert not changed[first + 3 : first + 25].any(), np.flatnonzero(changed & ~visible)
+    hidden = np.flatnonzero(~visible)
+    first, last = int(hidden[0]), int(hidden[-1])
+    # Cut within a few frames of the hand coming in, and until it is almost gone (as it leaves
+    # the face fits again): when the landmarker finds the face again behind the hand, that
+    # covered fit is not taken as the track's level (restyle.REACQUIRE_MEMORY).
+    assert not changed[first + 3 : last - 2].any(), np.flatnonzero(changed & ~visible)
+    assert changed[last + 10 :].mean() > 0.9  # and restyled again once it has
 
 
 def test_a_neutral_only_model_refuses_another_face(neutral_model: tuple[Path, Any],
