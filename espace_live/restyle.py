@@ -95,8 +95,8 @@ CHECK_PERIOD = 5
 #: back (a file, a batch) waited for the look on the frame after every check (the look takes
 #: longer than a push); with two it has two pushes' time. Measured at 640×480 with the shipped
 #: model, six alternating runs: push p50 7.72 → 6.10 ms, p99 13.14 → 10.38 ms; the residual ratio
-#: on six piper pairs: hopper 0.3378 both, canon 0.4984 → 0.4938. The stream's tracker then
-#: continues from the look's fit of two frames before, which it follows as it follows any motion.
+#: on six piper pairs: hopper 0.3378 both, canon 0.4984 → 0.4938. A "keep" then moves the
+#: tracker's latest fit by the look's correction of the frame it saw (:meth:`Restyler._settle`).
 VERDICT_LAG = 2
 #: Each frame's change is the mean of the predictions for it by the two bundles the look-ahead
 #: allows: the one centred on it, and the previous one (whose look-ahead slot it was). Measured
@@ -531,8 +531,9 @@ class Restyler:
         return Verdict("keep", fit, np.asarray(face.box, np.float32))
 
     def _settle(self, *, now: bool = False) -> None:
-        """Take the verdict of the look started on the previous frame (before anything else
-        of this push touches the landmarker, the person check or the tracker)."""
+        """Take the verdict of the look started :data:`VERDICT_LAG` frames before (before
+        anything else of this push touches the landmarker, the person check or the tracker);
+        ``now``: whatever its age (the stream ends)."""
         if not self._recheck.pending:
             return
         self._look_age += 1

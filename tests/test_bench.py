@@ -90,7 +90,9 @@ def test_headline_table_comes_from_the_json_and_skips_what_did_not_run(tmp_path:
     readme.write_text(f"# x\n\n{headline.BEGIN}\nold\n{headline.END}\n\nrest\n")
     results = {
         "restyle": _entry({"mean": {"given": 0.5, "auto": 0.6, "constant": 0.9,
-                                    "absolute": 1.2}, "auto_accuracy": 0.97}),
+                                    "absolute": 1.2}, "auto_accuracy": 0.97,
+                           "speed": {"filter_ms_p50": 5.4, "filter_ms_p99": 13.3,
+                                     "tracking_ms_p50": 5.3, "tracking_ms_p99": 11.1}}),
         "pipeline": _entry({"sizes": {"1280x720": {"file_restyle_fps": 33.0,
                                                     "file_pass_fps": 44.0,
                                                     "file_ratio": 0.75}}}),
@@ -100,6 +102,7 @@ def test_headline_table_comes_from_the_json_and_skips_what_did_not_run(tmp_path:
     assert "old" not in text and text.endswith("rest\n")
     assert "| 0.500 |" in text and "constant offset 0.900" in text and "97 %" in text
     assert "33 fps (0.75×)" in text and "`--passthrough` 44 fps" in text
+    assert "| 5.40 / 13.30 ms | while tracking 5.30 / 11.10 ms |" in text
     assert "training time" not in text  # the train benchmark did not run
     assert not headline.update_readme(tmp_path / "missing.md", results)
 

@@ -75,8 +75,11 @@ def _speed(results: dict[str, Any]) -> list[Row]:
     rows: list[Row] = []
     speed = _get(results, "restyle", "speed")
     if speed:
-        rows.append(("filter time per frame at 640×480, p50 / p99",
-                     f"{speed['filter_ms_p50']:.2f} / {speed['filter_ms_p99']:.2f} ms", "",
+        tracking = ("" if "tracking_ms_p50" not in speed else
+                    f"while tracking {speed['tracking_ms_p50']:.2f} / "
+                    f"{speed['tracking_ms_p99']:.2f} ms")
+        rows.append(("filter time per frame at 640×480, p50 / p99 (every push)",
+                     f"{speed['filter_ms_p50']:.2f} / {speed['filter_ms_p99']:.2f} ms", tracking,
                      "≤ 6 / ≤ 12 ms"))
     for size, row in (_get(results, "pipeline", "sizes") or {}).items():
         target = "≥ 0.75×" if size == "1280x720" else ""
