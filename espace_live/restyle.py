@@ -120,6 +120,8 @@ class RestylerStats:
     synthesis_s: Samples = field(default_factory=Samples)
     composite_s: Samples = field(default_factory=Samples)
     restarts: int = 0
+    # After each push: "search" (no face taken), "verify" (a face being checked), "track" or
+    # "stranger" (the face in view is not this person's).
     state: str = "search"
     source_style: str | None = None
     stranger: bool = False
@@ -372,6 +374,7 @@ class Restyler:
             fit = self._tracker.measure(frame.image, points)
             self._since_acquire = FADE_FRAMES
         self.last_fit = fit
+        self.stats.state = self._state
         self.stats.track_s.append(time.perf_counter() - t0)
         # Nothing changes while a new face is being checked; once it is, the effect fades in.
         fade = min(1.0, self._since_acquire / FADE_FRAMES) if fit is not None else 0.0

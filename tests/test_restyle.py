@@ -182,7 +182,7 @@ def test_a_face_found_again_soon_is_judged_by_its_tracks_level_for_a_while(
     r = Restyler(model, style="neutral", source_style="happy", warn=lambda _m: None)
     for f in frames[:20]:
         r.push(Frame(f.image.copy(), f.pts, f.time_base, f.index))
-    assert r._state == "track"
+    assert r._state == "track" and r.stats.state == "track"
     # The track is lost, and it had been far clearer than this face will fit now (as if a hand
     # still covered it): it is not taken up again at once ...
     r._lose()
@@ -197,6 +197,7 @@ def test_a_face_found_again_soon_is_judged_by_its_tracks_level_for_a_while(
         if r._state != "search":
             taken = r.stats.frames - lost_at
             break
+        assert r.stats.state == "search"  # what the caller sees while the face is not taken
     # ... and once that track is long past, the face as it fits now is.
     assert taken is not None and REACQUIRE_MEMORY < taken <= REACQUIRE_MEMORY + 2, taken
     r.close()

@@ -71,12 +71,12 @@ def restyle_frames(model: Any, frames: list[np.ndarray], **options: Any) -> dict
     n = len(model.appearance.subset)
     for i, img in enumerate(frames):
         restarts = r.stats.restarts
-        was_tracking = r._state == "track"
+        was_tracking = r.stats.state == "track"
         t0 = time.perf_counter()
         out += r.push(Frame(img, i, None, i))
         dt = time.perf_counter() - t0
         push_s.append(dt)
-        if was_tracking and r._state == "track":
+        if was_tracking and r.stats.state == "track":
             tracking_s.append(dt)
         if r.stats.restarts > restarts and i > 0:
             restart_s.append(dt)
