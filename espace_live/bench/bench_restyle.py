@@ -15,7 +15,8 @@ other passages are restyled for every source → target pair, with the source st
 - residual ratio, against the untouched input (1), the constant-offset baseline and the paper's
   absolute form (eq. 13) through the same synthesis;
 - mouth sync, output landmark error and jitter ratio (the landmarker on the output pixels), with
-  the untouched input's figures as the identity baseline; background change;
+  the untouched input's figures as the identity baseline and the truth's own frames, read the
+  same way, as their ceiling; background change;
 - auto style's accuracy per window; tracking error of the eigen-tracker and of the generic
   landmarker on the input frames; frames to re-acquire after the face leaves and returns;
 - the filter's time per frame (track, restyle, synthesis, composite) at 640×480, and the time of
