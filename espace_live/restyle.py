@@ -472,6 +472,8 @@ class Restyler:
         warm = self._follow_alone(image)
         if warm is not None:
             return warm
+        # The landmarker decides on this thread now: a pending look must not be using it.
+        self._collect()
         self._since_check = 0
         self._check_now = False
         faces = self._landmarker.process(image)
@@ -506,7 +508,6 @@ class Restyler:
         fit = self._tracker.track(image)
         if (not np.isfinite(fit.residual) or fit.residual > lost_at
                 or not _inside(fit.points, image)):
-            self._collect()  # the landmarker looks at this frame on this thread now
             return None
         self._clear(fit.residual)
         if due:
@@ -549,7 +550,7 @@ class Restyler:
             assert (self._tracker is not None and verdict.fit is not None
                     and verdict.box is not None)
             last, checked = self._tracker.last, self._checked
-            if VERDICT_LAG > 1 and last is not None and checked is not None:
+            if last is not None and checked is not None:
                 # The look re-anchors the frame it saw; the tracker has followed the face past
                 # it since, so it keeps that motion and takes the look's correction.
                 moved = last.points + (verdict.fit.points - checked.points)

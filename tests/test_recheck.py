@@ -125,6 +125,22 @@ def test_the_looks_run_beside_the_stream_and_do_not_change_its_output(
     assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True))
 
 
+def _up_to_the_verdict(r: Restyler, frames: list[Frame], i: int) -> int:
+    """Push from frames[i] until a look started after the judge was patched (one pending
+    before it is collected first), then through the VERDICT_LAG − 1 pushes before its verdict
+    lands; the index of the frame whose push takes it."""
+    while True:
+        r.push(frames[i])
+        i += 1
+        if r._recheck.pending:
+            break
+    for _ in range(VERDICT_LAG - 1):
+        r.push(frames[i])
+        i += 1
+        assert r._recheck.pending
+    return i
+
+
 def test_a_stranger_verdict_leaves_the_next_frame_alone(model: Any, frames: list[Frame]) -> None:
     r, _ = _restyler(model, 0)
     out: list[Frame] = []
@@ -132,16 +148,8 @@ def test_a_stranger_verdict_leaves_the_next_frame_alone(model: Any, frames: list
         out += r.push(f)
     assert r._state == "track"
     r._recheck._judge = lambda image, box, lost_at: Verdict("stranger")
-    i = 30
-    while True:  # a look started after the patch (one pending before it is collected first)
-        out += r.push(frames[i])
-        i += 1
-        if r._recheck.pending:
-            break
-    for _ in range(VERDICT_LAG - 1):  # the verdict lands VERDICT_LAG pushes after its frame
-        r.push(frames[i])
-        i += 1
-        assert r._state == "track" and r._recheck.pending
+    i = _up_to_the_verdict(r, frames, 30)
+    assert r._state == "track"
     nxt = frames[i]
     got = r.push(nxt)
     assert r._state == "stranger" and r.stats.stranger
@@ -162,15 +170,7 @@ def test_a_keep_verdict_moves_the_track_by_the_looks_correction(
     r._recheck._judge = lambda image, box, lost_at: Verdict(
         "keep", replace(anchor, points=anchor.points + shift),
         np.asarray(box, np.float32))
-    i = 30
-    while True:
-        r.push(frames[i])
-        i += 1
-        if r._recheck.pending:
-            break
-    for _ in range(VERDICT_LAG - 1):
-        r.push(frames[i])
-        i += 1
+    i = _up_to_the_verdict(r, frames, 30)
     checked, last = r._checked, r._tracker.last
     assert checked is not None and last is not None
     resumed: list[Any] = []
@@ -189,15 +189,7 @@ def test_an_again_verdict_sends_the_next_frame_to_the_landmarker(
     for f in frames[:30]:
         r.push(f)
     r._recheck._judge = lambda image, box, lost_at: Verdict("again")
-    i = 30
-    while True:
-        r.push(frames[i])
-        i += 1
-        if r._recheck.pending:
-            break
-    for _ in range(VERDICT_LAG - 1):
-        r.push(frames[i])
-        i += 1
+    i = _up_to_the_verdict(r, frames, 30)
     threads.clear()
     r.push(frames[i])
     assert threads == [threading.main_thread().name]  # this frame's look, on the stream's thread
