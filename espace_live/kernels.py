@@ -9,11 +9,16 @@ function at all; :func:`kernel` then caches in a per-user folder of the temporar
 (made private to the user: a cache holds code that is run), and where even that cannot be
 had, compiles without a cache (every run then pays the compilation, ≈ 20 s, instead of
 failing).
+
+Where the run path's kernels were compiled ahead of time for this source (:mod:`espace_live.aot`),
+a kernel is an :class:`AheadKernel` that calls the compiled signature its arguments match, and
+numba is not imported unless a call matches none.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import os
 import sys
@@ -22,12 +27,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-import numba
-from numba.core import config as _config
+from espace_live import aot
 
-__all__ = ["fallback_cache_dir", "kernel"]
+__all__ = ["AheadKernel", "ahead_of_time", "fallback_cache_dir", "kernel", "registry"]
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: The run path's kernels compiled ahead of time (espace_live.aot), when this source has them.
+_AHEAD = aot.load()
+#: Every kernel declared, by ``module.qualname``: (function, options, what ``kernel`` returned).
+_REGISTRY: dict[str, tuple[Callable[..., Any], dict[str, Any], Any]] = {}
 
 
 def _blas_alone() -> None:
@@ -60,10 +69,6 @@ def _blas_alone() -> None:
         sys.modules.pop(name, None)
 
 
-# Before any kernel is called: numba looks for BLAS when it first loads one.
-_blas_alone()
-
-
 def fallback_cache_dir() -> Path:
     """The folder :func:`kernel` caches in when numba finds no writable place of its own."""
     return Path(tempfile.gettempdir()) / f"espace-live-{_uid()}" / "numba"
@@ -74,18 +79,15 @@ def _uid() -> int:
 
 
 def _private(folder: Path) -> bool:
-    """Whether ``folder`` exists (made if need be) as this user's alone: nobody else may have
-    put code there."""
-    try:
-        folder.mkdir(mode=0o700, exist_ok=True)
-        st = folder.stat()
-    except OSError:
-        return False
-    return st.st_uid == _uid() and not st.st_mode & 0o077
+    return aot.private_dir(folder)
 
 
 def kernel(**options: Any) -> Callable[[F], F]:
     """``numba.njit(cache=True, nogil=True, **options)``, cached wherever it can be.
+
+    Where this source's kernels were compiled ahead of time (:mod:`espace_live.aot`), the
+    kernel is an :class:`AheadKernel` instead, and numba is imported only if a call's arguments
+    match none of its compiled signatures.
 
     Parameters
     ----------
@@ -94,19 +96,93 @@ def kernel(**options: Any) -> Callable[[F], F]:
     """
 
     def wrap(fn: F) -> F:
-        compiled = _cached(fn, options)
-        if compiled is None:
-            folder = fallback_cache_dir()
-            if _private(folder.parent):
-                with _cache_dir(folder):
-                    compiled = _cached(fn, options)
-        return compiled if compiled is not None else numba.njit(nogil=True, **options)(fn)
+        name = f"{fn.__module__}.{fn.__qualname__}"
+        made: Any = (AheadKernel(fn, options, _AHEAD.get(name, ())) if _AHEAD is not None
+                     else _jit(fn, options))
+        _REGISTRY[name] = (fn, dict(options), made)
+        return made
 
     return wrap
 
 
+def registry() -> dict[str, tuple[Callable[..., Any], dict[str, Any], Any]]:
+    """Every kernel declared so far: name → (function, options, numba dispatcher or
+    :class:`AheadKernel`)."""
+    return dict(_REGISTRY)
+
+
+def ahead_of_time() -> bool:
+    """Whether this process runs kernels compiled ahead of time."""
+    return _AHEAD is not None
+
+
+class AheadKernel:
+    """A kernel's signatures compiled ahead of time, with numba's dispatcher behind them.
+
+    A compiled function trusts its arguments, so each call goes to the signature numba would
+    type the arguments as, or else to one whose code is right for them (an ``A``-layout or
+    read-only array signature given a contiguous or writeable array;
+    :func:`espace_live.aot.load`); any other call, with keywords, or a kernel with no compiled
+    signature, goes to the numba dispatcher, made (and numba imported) on first need. numba
+    compiling another kernel that calls this one sees that dispatcher too (``_numba_type_``).
+    """
+
+    def __init__(self, fn: Callable[..., Any], options: dict[str, Any],
+                 exports: tuple[aot.Export, ...]) -> None:
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self.exports = exports
+        self._options = options
+        self._dispatcher: Any = None
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if not kwargs:
+            safe = None
+            for matches, compiled in self.exports:
+                level = matches(args)
+                if level == 2:
+                    return compiled(*args)
+                if level and safe is None:
+                    safe = compiled
+            if safe is not None:
+                return safe(*args)
+        return self.dispatcher(*args, **kwargs)
+
+    @property
+    def dispatcher(self) -> Any:
+        """numba's own dispatcher of the kernel (cached as :func:`kernel` caches)."""
+        if self._dispatcher is None:
+            self._dispatcher = _jit(self.py_func, self._options)
+        return self._dispatcher
+
+    @property
+    def _numba_type_(self) -> Any:
+        return self.dispatcher._numba_type_
+
+
+def _jit(fn: F, options: dict[str, Any]) -> F:
+    import numba
+
+    _numba_setup()
+    compiled = _cached(fn, options)
+    if compiled is None:
+        folder = fallback_cache_dir()
+        if _private(folder.parent):
+            with _cache_dir(folder):
+                compiled = _cached(fn, options)
+    return compiled if compiled is not None else numba.njit(nogil=True, **options)(fn)
+
+
+@functools.lru_cache(maxsize=1)
+def _numba_setup() -> None:
+    # Before any kernel is called: numba looks for BLAS when it first loads one.
+    _blas_alone()
+
+
 def _cached(fn: F, options: dict[str, Any]) -> F | None:
     """The cached kernel, or None where numba finds no folder it can write."""
+    import numba
+
     try:
         return numba.njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError as exc:
@@ -119,6 +195,8 @@ def _cached(fn: F, options: dict[str, Any]) -> F | None:
 def _cache_dir(path: Path) -> Iterator[None]:
     """numba's cache folder set to ``path`` while a kernel is decorated (its locator is chosen
     then), and put back after: the host program's own cached functions are not moved."""
+    from numba.core import config as _config
+
     config: Any = _config  # numba sets its options at import: mypy sees none of them
     before = config.CACHE_DIR
     config.CACHE_DIR = str(path)

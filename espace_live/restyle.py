@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -419,8 +420,9 @@ class Restyler:
         if self._identity and not self.control.touched:
             return
         with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-            # onnxruntime builds its sessions without the GIL: beside numba's own set-up, which
-            # the main thread pays meanwhile (measured: 0.25–0.3 s of the start-up saved).
+            # onnxruntime builds its sessions without the GIL: beside numba's own set-up (where
+            # the kernels were not compiled ahead of time), which the main thread pays
+            # meanwhile (measured: 0.25–0.3 s of the start-up saved).
             jobs = [pool.submit(self._ensure_landmarker)]
             if self._person is not None:
                 jobs.append(pool.submit(self._person.prepare))
@@ -582,7 +584,10 @@ class Restyler:
     def _lost_at(self) -> float:
         # Against the track's recent level, but never below the person's own level in training:
         # a track acquired on a half-visible face must not make its clear frames look lost.
-        return self._lost_factor * max(float(np.median(self._recent)), self._typical_residual)
+        # statistics.median, not np.median: the same value, and numpy's imports numpy.ma on
+        # its first call (≈ 20 ms of the second frame of every command).
+        level = statistics.median(self._recent) if self._recent else float("nan")
+        return self._lost_factor * max(float(level), self._typical_residual)
 
     def _measure(self, image: np.ndarray, face: Face, tracker: EigenTracker | None = None) -> Fit:
         """The short fit from the landmarker's points (its residual judges the face); with

@@ -16,6 +16,10 @@ import av
 import numpy as np
 import pytest
 
+# The suite runs numba's own dispatchers, and no test process builds the kernels ahead of time
+# as it exits (tests/test_aot.py builds and runs them on purpose).
+os.environ.setdefault("ESPACE_LIVE_AOT", "0")
+
 from espace_live.media.testclip import read_index, write_test_clip
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -175,22 +175,47 @@ def _feed_paced(clip: Path, pipe: Any) -> None:
         pipe.close()
 
 
+def _ahead_of_time() -> str:
+    """Have the run path's kernels compiled ahead of time for the warm runs (espace_live.aot):
+    ``"yes"``, or why not."""
+    from espace_live import aot
+
+    if not aot.enabled():
+        return "turned off (ESPACE_LIVE_AOT=0)"
+    where = aot.folder()
+    if where is not None and aot._paths(where, aot.key())[1].exists():
+        return "yes"
+    try:
+        aot.build(quiet=True)
+    except RuntimeError as exc:
+        return str(exc)
+    return "yes"
+
+
 def startup(short: Path, tmp: Path, *, runs: int, cold: bool) -> dict[str, Any]:
     """Start-up as whole commands (see the module docstring); medians of ``runs``."""
+    ahead = _ahead_of_time()
     rows: dict[str, list[dict[str, float]]] = {"restyle": [], "pass": [], "paced": []}
+    if ahead == "yes":
+        rows["restyle_numba"] = []
     for _ in range(runs):
         rows["pass"].append(whole_command(short, passthrough=True))
         rows["restyle"].append(whole_command(short))
         rows["paced"].append(whole_command(short, paced=True))
+        if "restyle_numba" in rows:
+            rows["restyle_numba"].append(whole_command(short, env={"ESPACE_LIVE_AOT": "0"}))
     out: dict[str, Any] = {
         k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in rows.items()}
+    out["ahead_of_time"] = ahead
     out["added_s"] = out["restyle"]["total_s"] - out["pass"]["total_s"]
     # The same figures as the headline's start-up line always gave.
     out["first_frame_s"] = out["restyle"]["first_frame_s"]
     out["peak_rss_mib"] = out["restyle"]["peak_rss_mib"]
     if cold:
+        # As after `pip install`: nothing cached. (Its exit would start the build ahead of time
+        # in the background, beside the runs that follow here: not in the bench.)
         env = {"NUMBA_CACHE_DIR": str(tmp / "numba-cold"),
-               "ESPACE_LIVE_CACHE_DIR": str(tmp / "prepared-cold")}
+               "ESPACE_LIVE_CACHE_DIR": str(tmp / "prepared-cold"), "ESPACE_LIVE_AOT": "0"}
         out["cold"] = whole_command(short, env=env)
     return out
 
@@ -334,7 +359,9 @@ def _render(result: dict[str, Any]) -> str:
         ]
     lines += [
         "",
-        "Start-up, whole `espace-live run` commands in fresh processes (medians):",
+        "Start-up, whole `espace-live run` commands in fresh processes (medians; the run "
+        "path's kernels compiled ahead of time for the warm runs: "
+        f"{su.get('ahead_of_time', 'no')}):",
         "",
         "| | restyle | `--passthrough` | added by restyling | target |",
         "|---|---|---|---|---|",
@@ -342,6 +369,11 @@ def _render(result: dict[str, Any]) -> str:
         f"{su['restyle']['total_s']:.2f} s | {su['pass']['total_s']:.2f} s | "
         f"**{su['added_s']:+.2f} s** | ≤ +0.5 s |",
     ]
+    if "restyle_numba" in su:
+        lines.append(
+            f"| the same without the kernels compiled ahead of time (numba's own cache) | "
+            f"{su['restyle_numba']['total_s']:.2f} s | | "
+            f"{su['restyle_numba']['total_s'] - su['pass']['total_s']:+.2f} s | |")
     if "cold" in su:
         cold = su["cold"]["total_s"]
         lines.append(

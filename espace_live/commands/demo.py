@@ -16,7 +16,7 @@ import av
 import cv2
 import numpy as np
 
-from espace_live import pipeline
+from espace_live import aot, pipeline
 from espace_live.errors import ModelError
 from espace_live.media.frames import Frame
 from espace_live.media.sink import open_sink
@@ -58,6 +58,7 @@ def main(args: argparse.Namespace) -> int:
     if not clip.exists():
         raise ModelError(f"the demo clip is missing from this installation ({clip})")
     model = load_model(None)
+    aot.schedule()  # as `run` does: the kernels compiled ahead of time for the next command
     targets = [s for s in model.styles if s != DEMO_STYLE]
     results: dict[str, Path] = {}
     for style in targets:

@@ -40,7 +40,15 @@ def main(args: argparse.Namespace) -> int:
         parse_address(address)  # a bad address is a usage error before the model loads
     stage: Any = None
     if not args.passthrough:
+        from espace_live import aot
+        from espace_live.face import sessions
+
+        sessions.warm()  # the face models' sessions, beside the imports and the model's loading
         from espace_live.restyle import Restyler
+
+        # Without the kernels compiled ahead of time, this command has them built for the
+        # next one as it exits (docs/method.md, "Start-up").
+        aot.schedule()
 
         stage = Restyler(args.model, style=args.style, source_style=args.source_style,
                          strength=args.strength, lookahead=args.lookahead,

@@ -30,6 +30,7 @@ import numpy as np
 
 from espace_live.errors import MissingDependencyError, ModelError
 from espace_live.face.mesh import REGIONS, SUBSET, subset_positions
+from espace_live.face.sessions import shared
 from espace_live.resources import model_path
 
 CROP = 112
@@ -147,7 +148,12 @@ def normalised(v: np.ndarray) -> np.ndarray:
     return (v / np.maximum(n, 1e-12)).astype(np.float32)
 
 
-def _session() -> Any:
+def session() -> Any:
+    """The identity model's session (shared by the process)."""
+    return shared(("identity", MODEL_FILE), _make_session)
+
+
+def _make_session() -> Any:
     try:
         import onnxruntime as ort
     except ImportError as exc:  # pragma: no cover - a declared dependency
@@ -186,7 +192,7 @@ class FaceEmbedder:
         """Make the session now (≈ 0.1 s) rather than on the first face."""
         with self._lock:
             if self._session is None:
-                self._session = _session()
+                self._session = session()
 
     def embed_crop(self, crop: np.ndarray) -> np.ndarray:
         """Embedding of an aligned crop.
@@ -204,7 +210,7 @@ class FaceEmbedder:
         x = np.ascontiguousarray(np.asarray(crop, np.float32).transpose(2, 0, 1)[None])
         with self._lock:
             if self._session is None:
-                self._session = _session()
+                self._session = session()
             out = self._session.run(None, {"data": x})[0]
         return normalised(np.asarray(out, np.float32).ravel())
 

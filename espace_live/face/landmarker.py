@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from espace_live.errors import InputError, MissingDependencyError, ModelError
+from espace_live.face.sessions import shared
 from espace_live.kernels import kernel
 from espace_live.resources import model_path
 
@@ -467,7 +468,16 @@ def detection_tiles(width: int, height: int, *, min_face: float) -> list[Roi]:
 # --------------------------------------------------------------------------------------------
 
 
+def sessions(threads: int = 1) -> tuple[Any, Any]:
+    """The detector's and the landmark model's sessions (shared by the process)."""
+    return _session("detector.onnx", threads), _session("landmarks.onnx", threads)
+
+
 def _session(name: str, threads: int) -> Any:
+    return shared(("landmarker", name, threads), lambda: _make_session(name, threads))
+
+
+def _make_session(name: str, threads: int) -> Any:
     try:
         import onnxruntime as ort
     except ImportError as exc:  # pragma: no cover - a declared dependency
@@ -527,8 +537,7 @@ class FaceLandmarker:
         self.tracking = bool(tracking)
         self.max_faces = int(max_faces)
         self.min_face = float(min_face)
-        self._det = _session("detector.onnx", threads)
-        self._lmk = _session("landmarks.onnx", threads)
+        self._det, self._lmk = sessions(threads)
         self._det_in = self._det.get_inputs()[0].name
         self._lmk_in = self._lmk.get_inputs()[0].name
         # Preallocated crops and model inputs: the hot path allocates little per frame.
