@@ -29,6 +29,7 @@ numba at all.
 from __future__ import annotations
 
 import atexit
+import functools
 import hashlib
 import importlib.util
 import json
@@ -107,6 +108,7 @@ def _cpu() -> str:
     return "\n".join(sorted(set(keep)))
 
 
+@functools.lru_cache(maxsize=1)
 def key() -> str:
     """The key of this package's source, NumPy, Python and the CPU: a module's name carries it."""
     root = Path(__file__).resolve().parent
