@@ -55,6 +55,8 @@ FORMAT = 1
 WORKLOAD_FRAMES = 24
 #: A build lock older than this is taken for a build that died.
 LOCK_STALE_S = 900.0
+#: Modules kept in one cache (for as many installs or versions sharing it).
+KEEP = 4
 
 #: Scalar types as numba types a Python value (``typeof``): the value types that give each.
 _SCALARS: dict[str, tuple[type, ...]] = {
@@ -358,11 +360,19 @@ def _compile_into(dest: Path) -> None:
         # manifest without its module.
         os.replace(so, final_so)
         os.replace(manifest, final_manifest)
-    for old in dest.glob("espace_live_aot_*"):
-        if not old.name.startswith(_module_name(k)):
-            old.unlink(missing_ok=True)
+    _prune(dest)
     print(f"espace-live: {n} kernel signatures compiled ahead of time into {final_so}",
           file=sys.stderr)
+
+
+def _prune(dest: Path) -> None:
+    """Keep the :data:`KEEP` most recently built modules: several installs (or versions) may
+    share one cache, and each must not delete the others' module."""
+    built = sorted(dest.glob("espace_live_aot_*.json"), key=lambda p: p.stat().st_mtime,
+                   reverse=True)
+    for manifest in built[KEEP:]:
+        for f in dest.glob(f"{manifest.stem}.*"):
+            f.unlink(missing_ok=True)
 
 
 _scheduled = False

@@ -198,3 +198,15 @@ def test_a_module_not_the_users_own_alone_is_not_loaded(cache: Path,
     (copy / "aot").chmod(0o700)
     monkeypatch.setenv("ESPACE_LIVE_AOT", "0")
     assert aot.load() is None
+
+
+def test_a_build_keeps_other_installs_modules(tmp_path: Path) -> None:
+    for i in range(6):
+        for suffix in (".json", ".cpython-311-x86_64-linux-gnu.so"):
+            f = tmp_path / f"espace_live_aot_{i:020d}{suffix}"
+            f.write_text("x")
+            os.utime(f, (1000 + i, 1000 + i))
+    aot._prune(tmp_path)
+    kept = sorted(p.name[:36] for p in tmp_path.glob("*.json"))
+    assert kept == [f"espace_live_aot_{i:020d}" for i in range(2, 6)]
+    assert len(list(tmp_path.iterdir())) == 2 * aot.KEEP
