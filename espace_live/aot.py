@@ -47,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Export", "build", "enabled", "folder", "load", "private_dir", "schedule"]
+__all__ = ["Export", "build", "built", "enabled", "folder", "load", "private_dir", "schedule",
+           "uid"]
 
 #: Bumped when the module's layout or the argument checks change.
 FORMAT = 1
@@ -87,6 +88,11 @@ def folder() -> Path | None:
     return None if base is None else base / "aot"
 
 
+def uid() -> int:
+    """This process's user id (0 where the platform has none)."""
+    return os.getuid() if hasattr(os, "getuid") else 0
+
+
 def private_dir(path: Path) -> bool:
     """Whether ``path`` exists (made if need be) as this user's alone: nobody else may have put
     code there."""
@@ -95,8 +101,7 @@ def private_dir(path: Path) -> bool:
         st = path.stat()
     except OSError:
         return False
-    uid = os.getuid() if hasattr(os, "getuid") else 0
-    return st.st_uid == uid and not st.st_mode & 0o077
+    return st.st_uid == uid() and not st.st_mode & 0o077
 
 
 def _cpu() -> str:
@@ -120,6 +125,12 @@ def key() -> str:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:20]
+
+
+def built(where: Path | None = None) -> bool:
+    """Whether the module for this source is in ``where`` (default :func:`folder`)."""
+    where = where or folder()
+    return where is not None and _paths(where, key())[1].exists()
 
 
 def _module_name(k: str) -> str:
@@ -196,9 +207,8 @@ def load() -> dict[str, tuple[Export, ...]] | None:
     if not so.exists() or not manifest.exists() or not private_dir(where):
         return None
     try:
-        uid = os.getuid() if hasattr(os, "getuid") else 0
         st = so.stat()
-        if st.st_uid != uid or st.st_mode & 0o022:
+        if st.st_uid != uid() or st.st_mode & 0o022:
             return None
         entries = json.loads(manifest.read_text())["exports"]
         spec = importlib.util.spec_from_file_location(_module_name(key()), so)

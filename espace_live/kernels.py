@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib.util
-import os
 import sys
 import tempfile
 from collections.abc import Callable, Iterator
@@ -71,15 +70,7 @@ def _blas_alone() -> None:
 
 def fallback_cache_dir() -> Path:
     """The folder :func:`kernel` caches in when numba finds no writable place of its own."""
-    return Path(tempfile.gettempdir()) / f"espace-live-{_uid()}" / "numba"
-
-
-def _uid() -> int:
-    return os.getuid() if hasattr(os, "getuid") else 0
-
-
-def _private(folder: Path) -> bool:
-    return aot.private_dir(folder)
+    return Path(tempfile.gettempdir()) / f"espace-live-{aot.uid()}" / "numba"
 
 
 def kernel(**options: Any) -> Callable[[F], F]:
@@ -167,7 +158,7 @@ def _jit(fn: F, options: dict[str, Any]) -> F:
     compiled = _cached(fn, options)
     if compiled is None:
         folder = fallback_cache_dir()
-        if _private(folder.parent):
+        if aot.private_dir(folder.parent):
             with _cache_dir(folder):
                 compiled = _cached(fn, options)
     return compiled if compiled is not None else numba.njit(nogil=True, **options)(fn)

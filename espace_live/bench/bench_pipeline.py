@@ -182,8 +182,7 @@ def _ahead_of_time() -> str:
 
     if not aot.enabled():
         return "turned off (ESPACE_LIVE_AOT=0)"
-    where = aot.folder()
-    if where is not None and aot._paths(where, aot.key())[1].exists():
+    if aot.built():
         return "yes"
     try:
         aot.build(quiet=True)
