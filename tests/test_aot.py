@@ -95,7 +95,7 @@ def test_the_first_restyle_builds_the_module_and_the_next_runs_without_numba(
     np.testing.assert_array_equal(np.load(cache / "first.npy"), b)
     manifest = json.loads(aot._paths(cache / "aot", aot.key())[1].read_text())
     kernels = {e["kernel"] for e in manifest["exports"]}
-    assert "espace_live.face._tracker_kernels.iterate" in kernels
+    assert "espace_live.face._tracker_kernels.fit_level" in kernels
     assert "espace_live.face._warp_kernels._warp_blend_kernel" in kernels
 
 

@@ -139,6 +139,56 @@ def test_compositional_update_matches_known_warps(face: SyntheticFace, model: Tr
     np.testing.assert_allclose(new, pts, atol=1e-4)  # a zero increment is the identity
 
 
+def _stepwise_fit(tracker: EigenTracker, img: np.ndarray, start: np.ndarray,
+                  iterations: tuple[int, ...]) -> tuple[np.ndarray, int, list[float], int]:
+    """The compositional fit one Gauss–Newton step per call, as a plain reference: the steps,
+    the residual history and how often the mesh left its grey box."""
+    m = tracker.model
+    tracker._pts[:] = start
+    K.fit_model(tracker._pts, tracker._x0, m.shape_modes, m.shape_limit, tracker._bs,
+                tracker._pts)
+    roi = tracker._grey_roi(img)
+    it, history, regrey = 0, [], 0
+    for li, (level, n_it) in enumerate(zip(m.levels, iterations, strict=True)):
+        src = tracker._level_grey(level, roi)
+        for _ in range(n_it):
+            sse = K.iterate(*src, tracker._pts, m.triangles, m.sampler.tri_inv, tracker._aff,
+                            tracker._aff32, level.tri_idx, level.cols, level.rows,
+                            level.template, level.update, level.prior, tracker._bs,
+                            tracker._err[li], tracker._delta)
+            history.append(math.sqrt(sse / level.n_pixels))
+            move = K.update_compositional(tracker._pts, tracker._delta, m.basis, tracker._aff,
+                                          m.vt_ptr, m.vt_idx, tracker._x0, m.shape_modes,
+                                          m.shape_limit, tracker._bs, tracker._tmp)
+            it += 1
+            if not tracker._inside(roi, img.shape):
+                roi = tracker._grey_roi(img)
+                src = tracker._level_grey(level, roi)
+                regrey += 1
+            if move < (tracker.coarse_tol if level.sigma > 0 else tracker.tol):
+                break
+    return tracker._pts.copy(), it, history, regrey
+
+
+@pytest.mark.parametrize("margin", [0.08, 0.0])
+def test_a_level_run_in_one_call_is_the_step_by_step_fit(
+    face: SyntheticFace, model: TrackerModel, margin: float
+) -> None:
+    """K.fit_level runs a level's steps in one call; with no margin on the grey box the start
+    lies far enough off for the mesh to leave its box, which is converted again."""
+    frame, pts, _, _ = _scene(face, 3, 2.0)
+    start = _perturb(pts, 20.0, -16.0, 3.0, 1.04)
+    its = (15, 10, 5)
+    want, n_want, hist_want, regrey = _stepwise_fit(
+        EigenTracker(model, roi_margin=margin), frame, start, its)
+    fit = EigenTracker(model, roi_margin=margin, start_iterations=its).start(frame, start)
+    np.testing.assert_array_equal(fit.points, want.astype(np.float32))
+    assert fit.iterations == n_want
+    np.testing.assert_allclose(fit.history, hist_want, rtol=1e-12)
+    if margin == 0.0:
+        assert regrey > 0  # the case the call hands back to convert a new box
+
+
 def test_additive_update_matches_known_parameters(face: SyntheticFace, model: TrackerModel) -> None:
     """The additive rule subtracts the increment from (q, bs) themselves."""
     pose = similarity_matrix(1.3, math.radians(-10.0), (250.0, 200.0))

@@ -222,6 +222,51 @@ def update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs
     return _fit_model(tmp, x0, ps, lim, bs, pts)
 
 
+@kernel(inline="always")
+def _inside(pts, roi, w, h):
+    """Whether the mesh still lies in the grey box ``roi`` (or the box reaches the image edge)."""
+    x0, y0, x1, y1 = roi
+    lo_x = pts[0, 0]
+    lo_y = pts[0, 1]
+    hi_x = lo_x
+    hi_y = lo_y
+    for i in range(1, pts.shape[0]):
+        lo_x = min(lo_x, pts[i, 0])
+        hi_x = max(hi_x, pts[i, 0])
+        lo_y = min(lo_y, pts[i, 1])
+        hi_y = max(hi_y, pts[i, 1])
+    return ((lo_x >= x0 or x0 == 0) and (lo_y >= y0 or y0 == 0)
+            and (hi_x <= x1 - 1 or x1 == w) and (hi_y <= y1 - 1 or y1 == h))
+
+
+@kernel()
+def fit_level(
+    grey, box, ox, oy, sc, roi, w, h, pts, tris, tri_inv, aff, aff32, tri_idx, cols, rows, a0,
+    mt, prior, basis, vt_ptr, vt_idx, x0, ps, lim, bs, err, delta, tmp, steps, tol, history,
+    first,
+):
+    """Up to ``steps`` inverse-compositional Gauss–Newton steps at one level
+    (:func:`iterate`, then :func:`update_compositional`), in one call: per step the residual
+    RMS goes to ``history[first + i]``.
+
+    Stops after a step that moves no vertex by ``tol`` px or more, or that takes the mesh out of
+    the grey box ``roi`` of a ``w`` × ``h`` image (the caller converts a new box and goes on).
+    Returns ``(steps taken, converged, left the box)``.
+    """
+    n = np.float64(tri_idx.shape[0])
+    for i in range(steps):
+        sse = iterate(grey, box, ox, oy, sc, pts, tris, tri_inv, aff, aff32, tri_idx, cols,
+                      rows, a0, mt, prior, bs, err, delta)
+        history[first + i] = np.sqrt(sse / n)
+        move = update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs, tmp)
+        done = move < tol
+        if not _inside(pts, roi, w, h):
+            return i + 1, done, True
+        if done:
+            return i + 1, True, False
+    return steps, False, False
+
+
 @kernel()
 def grey_stats(tex, a0, wr, wg, wb, app_t, err, proj):
     """Projected-out residual of an RGB texture: grey error, its appearance coefficients.

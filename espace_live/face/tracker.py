@@ -564,6 +564,7 @@ class EigenTracker:
         c0 = self._x0 - self._x0.mean(axis=0)
         self._x0_spread = float(np.sum(c0 * c0))
         self._roi = (0, 0, 2, 2)
+        self._history = np.zeros(sum(self.start_iterations))
         self._last: Fit | None = None
 
     def _schedule(self, iterations: tuple[int, ...]) -> tuple[int, ...]:
@@ -674,62 +675,15 @@ class EigenTracker:
     # ------------------------------------------------------------------------------------
 
     def _fit(self, img: np.ndarray, iterations: tuple[int, ...]) -> Fit:
-        m = self.model
         additive = self.update == "additive"
-        if additive:
-            q = self._q_from_points()
+        q = self._q_from_points() if additive else None
         roi = self._grey_roi(img)
-        it = 0
-        converged = False
-        history = []
         spread0 = _spread(self._pts)
-        last = len(m.levels) - 1
-        for li, (level, n_it) in enumerate(zip(m.levels, iterations, strict=True)):
-            err = self._err[li]
-            src = self._level_grey(level, roi)
-            for _ in range(n_it):
-                sse = K.iterate(
-                    *src,
-                    self._pts,
-                    m.triangles,
-                    m.sampler.tri_inv,
-                    self._aff,
-                    self._aff32,
-                    level.tri_idx,
-                    level.cols,
-                    level.rows,
-                    level.template,
-                    level.update,
-                    level.prior,
-                    self._bs,
-                    err,
-                    self._delta,
-                )
-                history.append(float(np.sqrt(sse / level.n_pixels)))
-                if additive:
-                    move = self._update_additive(q)
-                else:
-                    move = K.update_compositional(
-                        self._pts,
-                        self._delta,
-                        m.basis,
-                        self._aff,
-                        m.vt_ptr,
-                        m.vt_idx,
-                        self._x0,
-                        m.shape_modes,
-                        m.shape_limit,
-                        self._bs,
-                        self._tmp,
-                    )
-                it += 1
-                if not self._inside(roi, img.shape):
-                    roi = self._grey_roi(img)
-                    src = self._level_grey(level, roi)
-                if move < (self.coarse_tol if level.sigma > 0 else self.tol):
-                    converged = li == last
-                    break
-        fit = self._finish(img, it, converged, tuple(history))
+        if q is not None:
+            it, converged, history = self._fit_additive(img, roi, iterations, q)
+        else:
+            it, converged, history = self._fit_compositional(img, roi, iterations)
+        fit = self._finish(img, it, converged, history)
         change = _spread(self._pts) / max(spread0, 1e-9)
         if not 1 / MAX_SCALE_CHANGE <= change <= MAX_SCALE_CHANGE:
             # A face does not grow or shrink this much within one fit: the fit collapsed (a
@@ -738,6 +692,70 @@ class EigenTracker:
             fit = replace(fit, residual=float("inf"), converged=False)
         self._last = fit
         return fit
+
+    def _fit_compositional(
+        self, img: np.ndarray, roi: tuple[int, int, int, int], iterations: tuple[int, ...]
+    ) -> tuple[int, bool, tuple[float, ...]]:
+        """The levels' steps, each level's run in one kernel call (:func:`K.fit_level`): called
+        step by step from Python, the arguments' checks cost more than a step's pixel work."""
+        m = self.model
+        h, w = img.shape[:2]
+        history = self._history
+        if history.shape[0] < sum(iterations):
+            history = self._history = np.zeros(sum(iterations))
+        it = 0
+        converged = False
+        last = len(m.levels) - 1
+        for li, (level, n_it) in enumerate(zip(m.levels, iterations, strict=True)):
+            tol = self.coarse_tol if level.sigma > 0 else self.tol
+            src = self._level_grey(level, roi)
+            left = n_it
+            while left > 0:
+                steps, done, moved_out = K.fit_level(
+                    *src, roi, w, h, self._pts, m.triangles, m.sampler.tri_inv, self._aff,
+                    self._aff32, level.tri_idx, level.cols, level.rows, level.template,
+                    level.update, level.prior, m.basis, m.vt_ptr, m.vt_idx, self._x0,
+                    m.shape_modes, m.shape_limit, self._bs, self._err[li], self._delta,
+                    self._tmp, left, tol, history, it,
+                )
+                it += steps
+                left -= steps
+                if moved_out:
+                    roi = self._grey_roi(img)
+                    src = self._level_grey(level, roi)
+                if done:
+                    converged = li == last
+                    break
+        return it, converged, tuple(history[:it].tolist())
+
+    def _fit_additive(
+        self, img: np.ndarray, roi: tuple[int, int, int, int], iterations: tuple[int, ...],
+        q: np.ndarray,
+    ) -> tuple[int, bool, tuple[float, ...]]:
+        """menpofit's additive rule, step by step (a baseline for the compositional one)."""
+        m = self.model
+        it = 0
+        converged = False
+        history = []
+        last = len(m.levels) - 1
+        for li, (level, n_it) in enumerate(zip(m.levels, iterations, strict=True)):
+            src = self._level_grey(level, roi)
+            for _ in range(n_it):
+                sse = K.iterate(
+                    *src, self._pts, m.triangles, m.sampler.tri_inv, self._aff, self._aff32,
+                    level.tri_idx, level.cols, level.rows, level.template, level.update,
+                    level.prior, self._bs, self._err[li], self._delta,
+                )
+                history.append(float(np.sqrt(sse / level.n_pixels)))
+                move = self._update_additive(q)
+                it += 1
+                if not self._inside(roi, img.shape):
+                    roi = self._grey_roi(img)
+                    src = self._level_grey(level, roi)
+                if move < (self.coarse_tol if level.sigma > 0 else self.tol):
+                    converged = li == last
+                    break
+        return it, converged, tuple(history)
 
     def _grey_roi(self, img: np.ndarray) -> tuple[int, int, int, int]:
         """Convert the box around the current mesh (plus a margin for the fit's moves) to grey.
