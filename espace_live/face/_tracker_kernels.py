@@ -223,8 +223,9 @@ def update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs
 
 
 @kernel(inline="always")
-def _inside(pts, roi, w, h):
-    """Whether the mesh still lies in the grey box ``roi`` (or the box reaches the image edge)."""
+def inside_box(pts, roi, w, h):
+    """Whether the mesh still lies in the grey box ``roi`` of a ``w`` × ``h`` image (or the box
+    reaches the image edge)."""
     x0, y0, x1, y1 = roi
     lo_x = pts[0, 0]
     lo_y = pts[0, 1]
@@ -260,7 +261,7 @@ def fit_level(
         history[first + i] = np.sqrt(sse / n)
         move = update_compositional(pts, delta, basis, aff, vt_ptr, vt_idx, x0, ps, lim, bs, tmp)
         done = move < tol
-        if not _inside(pts, roi, w, h):
+        if not inside_box(pts, roi, w, h):
             return i + 1, done, True
         if done:
             return i + 1, True, False

@@ -564,7 +564,8 @@ class EigenTracker:
         c0 = self._x0 - self._x0.mean(axis=0)
         self._x0_spread = float(np.sum(c0 * c0))
         self._roi = (0, 0, 2, 2)
-        self._history = np.zeros(sum(self.start_iterations))
+        # The residual per step of one fit, for the longer of the two schedules.
+        self._history = np.zeros(max(sum(self.iterations), sum(self.start_iterations)))
         self._last: Fit | None = None
 
     def _schedule(self, iterations: tuple[int, ...]) -> tuple[int, ...]:
@@ -675,8 +676,7 @@ class EigenTracker:
     # ------------------------------------------------------------------------------------
 
     def _fit(self, img: np.ndarray, iterations: tuple[int, ...]) -> Fit:
-        additive = self.update == "additive"
-        q = self._q_from_points() if additive else None
+        q = self._q_from_points() if self.update == "additive" else None
         roi = self._grey_roi(img)
         spread0 = _spread(self._pts)
         if q is not None:
@@ -701,8 +701,6 @@ class EigenTracker:
         m = self.model
         h, w = img.shape[:2]
         history = self._history
-        if history.shape[0] < sum(iterations):
-            history = self._history = np.zeros(sum(iterations))
         it = 0
         converged = False
         last = len(m.levels) - 1
@@ -813,15 +811,7 @@ class EigenTracker:
 
     def _inside(self, roi: tuple[int, int, int, int], shape: tuple[int, ...]) -> bool:
         """Whether the mesh still lies in the grey box (or the box reaches the image edge)."""
-        x0, y0, x1, y1 = roi
-        lo = self._pts.min(axis=0)
-        hi = self._pts.max(axis=0)
-        return bool(
-            (lo[0] >= x0 or x0 == 0)
-            and (lo[1] >= y0 or y0 == 0)
-            and (hi[0] <= x1 - 1 or x1 == shape[1])
-            and (hi[1] <= y1 - 1 or y1 == shape[0])
-        )
+        return bool(K.inside_box(self._pts, roi, shape[1], shape[0]))
 
     def _q_from_points(self) -> np.ndarray:
         """Similarity coordinates q in S* of the current points (after model projection)."""
