@@ -84,9 +84,6 @@ def test_good_corrupt_and_killed_then_a_rerun_redoes_nothing(
         assert "4 done, 1 failed, 0 skipped" in third.stderr.decode()
 
 
-@pytest.mark.xfail(strict=False, reason="fails in a clean-clone CI since 2026-12-17 (the batch "
-                   "ends with exit 0 before or despite the SIGINT) while it passes in a dev "
-                   "install: under investigation, see the session note")
 def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(
     library: Path, tmp_path: Path, cli_env: dict[str, str]
 ) -> None:

@@ -56,6 +56,13 @@ def test_the_quick_bench_writes_every_section_its_json_plots_and_the_headline(
     pipe = results["pipeline"]["result"]
     assert pipe["sizes"]["640x480"]["file_pass_fps"] > 0 and pipe["startup"]["peak_rss_mib"] > 50
     assert (docs / "bench" / "pipeline_stages.png").stat().st_size > 1000
+    floors = pipe["floors"]["640x480"]["ratio"]
+    assert set(floors) == {"synthesis", "no_synthesis", "full"}
+    assert all(0 < v < 2 for v in floors.values())
+    cpu = pipe["floors"]["640x480"]["cpu_ms"]
+    assert cpu["full"] > cpu["pass"] > 0  # the filter's work is in the process's CPU
+    assert set(pipe["live_floors"]) == {"synthesis", "no_synthesis"}
+    assert "synthesis alone" in text and "all but the synthesis" in text
     restyle = results["restyle"]["result"]
     # The mouth-sync ceiling: the truth's own frames through the same landmarker.
     ceiling = restyle["measured"]["truth"]

@@ -9,10 +9,13 @@
 - start-up, as whole ``espace-live run`` commands in fresh processes: what restyling adds over
   ``--passthrough`` on a one-second clip with warm caches, the very first run (empty numba and
   prepared-table caches, as after ``pip install``), launch to the first frame out with a source
-  that delivers in real time from launch, and a four-second 1280×720 clip as whole commands;
+  that delivers in real time from launch, and a four-second 1280×720 clip file → file as whole
+  commands;
 - the filter's time per frame for the same face in a 640×480 and a 1920×1080 frame, and its
   CPU share of one core (its stream thread and its worker threads) with a 30 fps live source
-  at 1280×720.
+  at 1280×720;
+- the floors (``espace_live.bench.floors``): the same file → file runs and the live CPU with
+  the synthesis alone and with all of the filter but the synthesis.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from espace_live.bench.floors import file_floors, floor_stages, render_floors
 from espace_live.bench.registry import Budget, register
 from espace_live.bench.timing import TimedStage, scratch_dir, time_run, worker_cpu_s
 
@@ -42,7 +46,7 @@ QUICK_TEXT = "The quick brown fox jumps over the lazy dog."
 #: About one second: start-up, not frames, is what a whole command of it measures.
 SHORT_TEXT = "Hello there."
 #: About four seconds, the acceptance's short 1280×720 clip.
-FOUR_SECONDS_TEXT = "The quick brown fox jumps over the lazy dog again."
+FOUR_SECONDS_TEXT = "The quick brown fox jumps over the lazy dog, and back again."
 STAGES = ("decode", "track", "restyle", "synthesis", "composite", "encode")
 
 
@@ -115,17 +119,20 @@ def latency(clip: Path, tmp: Path, *, lookahead: int | None) -> dict[str, float]
             "dropped": stats.dropped, "frames": stats.frames_out}
 
 
-def _command(clip: Path | str, *, passthrough: bool = False) -> list[str]:
-    cmd = [sys.executable, "-m", "espace_live", "run", str(clip), "-o", "-", "-f", "nut"]
+def _command(clip: Path | str, *, passthrough: bool = False,
+             output: Path | None = None) -> list[str]:
+    out = ["-o", str(output)] if output is not None else ["-o", "-", "-f", "nut"]
+    cmd = [sys.executable, "-m", "espace_live", "run", str(clip), *out]
     return cmd + (["--passthrough"] if passthrough else ["--style", "neutral", "--from", "happy"])
 
 
 def whole_command(clip: Path, *, passthrough: bool = False, env: dict[str, str] | None = None,
-                  paced: bool = False) -> dict[str, float]:
+                  paced: bool = False, output: Path | None = None) -> dict[str, float]:
     """One ``espace-live run`` in a fresh process: launch → first video bytes on its stdout,
     launch → exit, and its peak RSS (MiB). ``paced``: the clip reaches its stdin at 1× real
-    time from launch, as a live source's frames would."""
-    cmd = _command("-" if paced else clip, passthrough=passthrough)
+    time from launch, as a live source's frames would. ``output``: a file it writes instead of
+    its stdout (file → file, as its extension says; no first-frame time)."""
+    cmd = _command("-" if paced else clip, passthrough=passthrough, output=output)
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             stdin=subprocess.PIPE if paced else subprocess.DEVNULL,
@@ -135,8 +142,8 @@ def whole_command(clip: Path, *, passthrough: bool = False, env: dict[str, str] 
     if paced:
         feeder = threading.Thread(target=_feed_paced, args=(clip, proc.stdin), daemon=True)
         feeder.start()
-    first = proc.stdout.read(1)
-    first_s = time.perf_counter() - t0
+    first = proc.stdout.read(1) if output is None else b"-"
+    first_s = time.perf_counter() - t0 if output is None else float("nan")
     # The child's own high-water mark (VmHWM restarts at exec; getrusage of a child forked
     # from this large process would count the pages it shared before exec).
     peak = _peak_rss_mib(proc.pid)
@@ -219,12 +226,14 @@ def startup(short: Path, tmp: Path, *, runs: int, cold: bool) -> dict[str, Any]:
     return out
 
 
-def four_seconds(clip: Path, *, runs: int) -> dict[str, Any]:
-    """A short 1280×720 clip as whole commands, restyle and passthrough interleaved."""
+def four_seconds(clip: Path, tmp: Path, *, runs: int) -> dict[str, Any]:
+    """A four-second 1280×720 clip file → file (an .mp4, the encoder a file gets) as whole
+    commands, restyle and passthrough interleaved."""
     totals: dict[str, list[float]] = {"restyle": [], "pass": []}
+    out = tmp / "four-out.mp4"
     for _ in range(runs):
-        totals["pass"].append(whole_command(clip, passthrough=True)["total_s"])
-        totals["restyle"].append(whole_command(clip)["total_s"])
+        totals["pass"].append(whole_command(clip, passthrough=True, output=out)["total_s"])
+        totals["restyle"].append(whole_command(clip, output=out)["total_s"])
     med = {k: float(np.median(v)) for k, v in totals.items()}
     return {"restyle_s": med["restyle"], "pass_s": med["pass"],
             "ratio": med["pass"] / med["restyle"], "seconds": _seconds(clip)}
@@ -271,14 +280,15 @@ def _centred(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return canvas
 
 
-def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
-    """The filter thread's CPU with a 1× paced (camera-like) source into a live encoder."""
+def live_cpu(clip: Path, tmp: Path, inner: Any = None) -> dict[str, Any]:
+    """The filter thread's CPU with a 1× paced (camera-like) source into a live encoder;
+    ``inner``: the stage (default a Restyler)."""
     from espace_live import pipeline
     from espace_live.media.camera import PacedSource
     from espace_live.media.sink import AvSink, default_encoder
     from espace_live.media.source import open_source
 
-    restyler = _restyler()
+    restyler = _restyler() if inner is None else inner
     stage = TimedStage(restyler)
     stage.prepare()
     before = worker_cpu_s()
@@ -293,7 +303,9 @@ def live_cpu(clip: Path, tmp: Path) -> dict[str, Any]:
     # The worker threads' CPU (the landmarker's periodic look, the identity recheck) is read
     # before the Restyler closes them.
     workers = sum(v - before.get(k, 0.0) for k, v in worker_cpu_s().items())
-    restyler.close()
+    close = getattr(restyler, "close", None)
+    if callable(close):
+        close()
     cpu = float(np.sum([r[2] for r in stage.rows]))
     return {**stage.cpu_ms(), "fps": fps, "frames": stats.frames_out, "dropped": stats.dropped,
             "share": (cpu + workers) / wall, "stream_share": cpu / wall,
@@ -387,10 +399,13 @@ def _render(result: dict[str, Any]) -> str:
     four = result.get("four_seconds")
     if four:
         lines.append(
-            f"| a {four['seconds']:.1f}-second 1280×720 clip, launch → exit | "
+            f"| a {four['seconds']:.1f}-second 1280×720 clip file → file (.mp4), launch → exit | "
             f"{four['restyle_s']:.2f} s | {four['pass_s']:.2f} s | ratio **{four['ratio']:.2f}** "
             "| ≥ 0.75 |")
     lines += ["", f"Peak memory of the restyling command: {su['peak_rss_mib']:.0f} MiB."]
+    if four:
+        lines += ["", "(The four-second clip's commands write an .mp4 file, file → file as the "
+                  "long clips above; the one-second clip's write NUT to their stdout.)"]
     face = result.get("same_face")
     if face:
         lines += [
@@ -412,6 +427,11 @@ def _render(result: dict[str, Any]) -> str:
             f"worker threads (the landmarker's periodic look, the identity recheck) "
             f"{100 * cpu.get('worker_share', 0.0):.1f} %; {cpu['dropped']} dropped.",
         ]
+    if result.get("floors"):
+        live = result.get("live_floors")
+        if live and cpu:
+            live = {**live, "full": cpu}
+        lines += ["", *render_floors(result["floors"], live)]
     return "\n".join(lines)
 
 
@@ -449,7 +469,13 @@ def bench_pipeline(budget: Budget) -> dict[str, Any]:
         result["same_face"] = same_face(small, frames=30 if quick else 150)
         big = clips.get((1280, 720), small)
         result["live_cpu"] = live_cpu(big, tmp)
+        result["floors"] = {f"{w}x{h}": file_floors(clip, tmp / "floor.mp4", _restyler,
+                                                    runs=runs)
+                            for (w, h), clip in clips.items()}
+        stages = floor_stages(big, _restyler)
+        result["live_floors"] = {k: live_cpu(big, tmp, stages[k]())
+                                 for k in ("synthesis", "no_synthesis")}
         if not quick:
             four = make_clip(tmp / "four.mp4", size=(1280, 720), text=FOUR_SECONDS_TEXT)
-            result["four_seconds"] = four_seconds(four, runs=runs)
+            result["four_seconds"] = four_seconds(four, tmp, runs=runs)
     return result
