@@ -56,7 +56,9 @@ def record_synthesis(clip: Path, make: Callable[[], Any]) -> tuple[Synthesizer |
     from espace_live.media.source import open_source
 
     original = Synthesizer.render
-    owner: dict[int, int] = {}  # id of a frame's pixels -> its index, while the frame is held
+    # id of a frame's pixels -> its index. A frame is rendered before the Restyler hands it
+    # back, and only an array freed after that can lend its id to a later frame.
+    owner: dict[int, int] = {}
     calls: dict[int, tuple] = {}
     used: list[Synthesizer] = []
 
@@ -71,12 +73,10 @@ def record_synthesis(clip: Path, make: Callable[[], Any]) -> tuple[Synthesizer |
 
     stage = make()
     stage.prepare()
-    held: list[Frame] = []
     with _render_replaced(recording), open_source(str(clip)) as src:
         for item in src:
             if not isinstance(item, Frame):
                 continue
-            held.append(item)  # alive until the end, so no two frames share an id
             owner[id(item.image)] = item.index
             stage.push(item)
         stage.flush()
