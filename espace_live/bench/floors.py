@@ -177,8 +177,9 @@ def file_floors(clip: Path, output: Path, make: Callable[[], Any], *,
 
 
 def _process_cpu_s() -> float:
-    """This process's CPU seconds, all threads (decode, encode, filter and its workers): time
-    other tenants of a shared machine take is not in it, as it is in wall-clock fps."""
+    """This process's CPU seconds, all threads (decode, encode, filter and its workers): the
+    time other tenants of a shared machine run is not in it, as it is in wall-clock fps (their
+    load still slows each instruction)."""
     import resource
 
     use = resource.getrusage(resource.RUSAGE_SELF)
@@ -205,10 +206,9 @@ def render_floors(floors: dict[str, Any], live: dict[str, Any] | None = None) ->
                      f"**{r['no_synthesis']:.2f}** | {r['full']:.2f} |")
     lines += [
         "",
-        "The same runs' process CPU per frame (all threads; what other tenants of the machine "
-        "take is not in it, as it is in the fps): `--passthrough`'s, and what each stage adds "
-        "to it, ms. A run as CPU-bound as `--passthrough`'s reaches a ratio r only if the "
-        "filter adds at most (1/r − 1) × passthrough's CPU:",
+        "The same runs' process CPU per frame (all threads): `--passthrough`'s, and what each "
+        "stage adds to it, ms. A run as CPU-bound as `--passthrough`'s reaches a ratio r only "
+        "if the filter adds at most (1/r − 1) × passthrough's CPU:",
         "",
         "| size | passthrough | synthesis alone adds | all but the synthesis adds | whole filter "
         "adds | ratio 0.9 leaves | ratio 0.8 leaves |",
