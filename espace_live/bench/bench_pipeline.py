@@ -32,7 +32,13 @@ import numpy as np
 
 from espace_live.bench.floors import file_floors, floor_stages, render_floors
 from espace_live.bench.registry import Budget, register
-from espace_live.bench.timing import TimedStage, scratch_dir, time_run, worker_cpu_s
+from espace_live.bench.timing import (
+    TimedStage,
+    close_stage,
+    scratch_dir,
+    time_run,
+    worker_cpu_s,
+)
 
 SIZES: dict[str, tuple[tuple[int, int], ...]] = {
     "quick": ((640, 480),),
@@ -303,9 +309,7 @@ def live_cpu(clip: Path, tmp: Path, inner: Any = None) -> dict[str, Any]:
     # The worker threads' CPU (the landmarker's periodic look, the identity recheck) is read
     # before the Restyler closes them.
     workers = sum(v - before.get(k, 0.0) for k, v in worker_cpu_s().items())
-    close = getattr(restyler, "close", None)
-    if callable(close):
-        close()
+    close_stage(restyler)
     cpu = float(np.sum([r[2] for r in stage.rows]))
     return {**stage.cpu_ms(), "fps": fps, "frames": stats.frames_out, "dropped": stats.dropped,
             "share": (cpu + workers) / wall, "stream_share": cpu / wall,
@@ -467,13 +471,15 @@ def bench_pipeline(budget: Budget) -> dict[str, Any]:
         result: dict[str, Any] = {"sizes": sizes, "latency_ms": lat, "startup": su,
                                   "runs": runs}
         result["same_face"] = same_face(small, frames=30 if quick else 150)
-        big = clips.get((1280, 720), small)
+        big_size = (1280, 720) if (1280, 720) in clips else (640, 480)
+        big = clips[big_size]
         result["live_cpu"] = live_cpu(big, tmp)
-        result["floors"] = {f"{w}x{h}": file_floors(clip, tmp / "floor.mp4", _restyler,
+        # One recording pass per clip serves its file floors and, for the big one, the live.
+        stages = {size: floor_stages(clip, _restyler) for size, clip in clips.items()}
+        result["floors"] = {f"{w}x{h}": file_floors(clip, tmp / "floor.mp4", stages[(w, h)],
                                                     runs=runs)
                             for (w, h), clip in clips.items()}
-        stages = floor_stages(big, _restyler)
-        result["live_floors"] = {k: live_cpu(big, tmp, stages[k]())
+        result["live_floors"] = {k: live_cpu(big, tmp, stages[big_size][k]())
                                  for k in ("synthesis", "no_synthesis")}
         if not quick:
             four = make_clip(tmp / "four.mp4", size=(1280, 720), text=FOUR_SECONDS_TEXT)

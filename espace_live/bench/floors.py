@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from espace_live.bench.timing import close_stage
 from espace_live.media.frames import Frame
 from espace_live.synthesis import Synthesizer
 
@@ -80,9 +81,7 @@ def record_synthesis(clip: Path, make: Callable[[], Any]) -> tuple[Synthesizer |
             owner[id(item.image)] = item.index
             stage.push(item)
         stage.flush()
-    close = getattr(stage, "close", None)
-    if callable(close):
-        close()
+    close_stage(stage)
     return (used[0] if used else None), calls
 
 
@@ -134,9 +133,7 @@ class WithoutSynthesis:
         return out
 
     def close(self) -> None:
-        close = getattr(self.inner, "close", None)
-        if callable(close):
-            close()
+        close_stage(self.inner)
 
 
 def floor_stages(clip: Path, make: Callable[[], Any]) -> dict[str, Callable[[], Any]]:
@@ -151,13 +148,13 @@ def floor_stages(clip: Path, make: Callable[[], Any]) -> dict[str, Callable[[], 
     }
 
 
-def file_floors(clip: Path, output: Path, make: Callable[[], Any], *,
+def file_floors(clip: Path, output: Path, stages: dict[str, Callable[[], Any]], *,
                 runs: int) -> dict[str, Any]:
-    """fps of each stage of :data:`KINDS`, file → file, interleaved run by run; medians and
-    each one's ratio to ``--passthrough``."""
+    """fps and process CPU per frame of each stage of :data:`KINDS` (``stages``, as
+    :func:`floor_stages` made them for ``clip``), file → file, interleaved run by run; medians
+    and each one's ratio to ``--passthrough``."""
     from espace_live.bench.timing import time_run
 
-    stages = floor_stages(clip, make)
     fps: dict[str, list[float]] = {k: [] for k in KINDS}
     cpu: dict[str, list[float]] = {k: [] for k in KINDS}
     for _ in range(runs):
@@ -167,9 +164,7 @@ def file_floors(clip: Path, output: Path, make: Callable[[], Any], *,
             stats = time_run(clip, str(output), stage=stage)
             cpu[kind].append((_process_cpu_s() - c0) / max(stats.frames_out, 1) * 1000)
             fps[kind].append(stats.fps)
-            close = getattr(stage, "close", None)
-            if callable(close):
-                close()
+            close_stage(stage)
     med = {k: float(np.median(v)) for k, v in fps.items()}
     cpu_ms = {k: float(np.median(v)) for k, v in cpu.items()}
     return {"fps": med, "ratio": {k: med[k] / med["pass"] for k in KINDS if k != "pass"},

@@ -42,6 +42,14 @@ def time_run(
         return pipeline.run(src, sink, stage=stage)
 
 
+def close_stage(stage: Any) -> None:
+    """Close ``stage`` if it has a ``close`` (a Restyler's worker threads); ``None`` and plain
+    stages have nothing to close."""
+    close = getattr(stage, "close", None)
+    if callable(close):
+        close()
+
+
 class TimedStage:
     """A stage that records when each push started, how long it took, and the filter thread's
     own CPU time in it (which other processes' load does not inflate)."""

@@ -700,6 +700,10 @@ class EigenTracker:
         step by step from Python, the arguments' checks cost more than a step's pixel work."""
         m = self.model
         h, w = img.shape[:2]
+        if self._history.size < sum(iterations):
+            # The kernel writes a step's residual unchecked: a schedule set after __init__ must
+            # not run past the buffer.
+            self._history = np.zeros(sum(iterations))
         history = self._history
         it = 0
         converged = False
