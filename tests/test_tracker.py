@@ -189,6 +189,19 @@ def test_a_level_run_in_one_call_is_the_step_by_step_fit(
         assert regrey > 0  # the case the call hands back to convert a new box
 
 
+def test_a_schedule_set_after_init_gets_room_for_its_steps(
+    face: SyntheticFace, model: TrackerModel
+) -> None:
+    """The step history is a buffer the kernel writes unchecked: a longer schedule set on the
+    tracker after it was made must get a buffer that holds it."""
+    frame, pts, _, _ = _scene(face, 3, 2.0)
+    tracker = EigenTracker(model, iterations=(1, 1, 1), start_iterations=(1, 1, 1))
+    tracker.start_iterations = (15, 10, 5)
+    fit = tracker.start(frame, _perturb(pts, 20.0, -16.0, 3.0, 1.04))
+    assert tracker._history.size >= 30
+    assert fit.iterations > 3 and len(fit.history) == fit.iterations
+
+
 def test_additive_update_matches_known_parameters(face: SyntheticFace, model: TrackerModel) -> None:
     """The additive rule subtracts the increment from (q, bs) themselves."""
     pose = similarity_matrix(1.3, math.radians(-10.0), (250.0, 200.0))
